@@ -33,15 +33,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig  # noqa: E402
-from stereofas_ros.core.camera import CameraModel, Extrinsics, Intrinsics  # noqa: E402
-from stereofas_ros.core.d2c import (  # noqa: E402
-    D2COptions,
-    DepthToColor,
-    make_rgbi,
-    pack_point_cloud,
-)
-from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig  # noqa: E402
+from stereofas_ros.align import D2COptions, DepthToColor, make_rgbi, pack_point_cloud
+from stereofas_ros.camera import CameraModel, Extrinsics, Intrinsics, default_rig_dir, load_rig
+from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
 
 def _cv2(ir: CameraModel, rgb: CameraModel, ext: Extrinsics, dilation: bool):

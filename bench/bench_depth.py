@@ -53,18 +53,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stereofas_ros.core.calib_io import Rig, default_rig_dir, load_rig  # noqa: E402
-from stereofas_ros.core.depth import (  # noqa: E402
-    MatcherConfig,
-    SpeckleDepth,
-    depth_from_disparity,
-)
-from stereofas_ros.core.synthetic import (  # noqa: E402
-    Material,
-    SyntheticCamera,
-    SyntheticConfig,
-    SyntheticFrame,
-)
+from stereofas_ros.camera import Rig, default_rig_dir, load_rig
+from stereofas_ros.depth import MatcherConfig, SpeckleDepth, depth_from_disparity
+from stereofas_ros.sources import Material, SyntheticCamera, SyntheticConfig, SyntheticFrame
 
 DISTANCES = (0.3, 0.5, 1.0)
 FRAME_INDICES = (0, 15)

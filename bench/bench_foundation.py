@@ -26,13 +26,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig  # noqa: E402
-from stereofas_ros.core.synthetic import (  # noqa: E402
-    Material,
-    SceneKind,
-    SyntheticCamera,
-    SyntheticConfig,
-)
+from stereofas_ros.camera import default_rig_dir, load_rig  # noqa: E402
+from stereofas_ros.sources import Material, SceneKind, SyntheticCamera, SyntheticConfig  # noqa: E402
 
 RESULTS = ROOT / 'bench' / 'results'
 
@@ -75,9 +70,9 @@ def bench_live(seconds: float) -> dict:
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
-    from stereofas_ros.core.session import read_session_yaml
     from stereofas_ros.ros.client import spin_for, trigger, wait_for_topics
     from stereofas_ros.ros.launch import NodeProcess
+    from stereofas_ros.session import read_session_yaml
 
     tmp = Path(tempfile.mkdtemp(prefix='stereofas_bench_'))
     rclpy.init()
@@ -138,7 +133,7 @@ def bench_writer(frames: int = 300) -> dict:
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from stereofas_ros.core.bagio import BagWriter
+    from stereofas_ros.bag import BagWriter
 
     ts = get_typestore(Stores.ROS2_KILTED)
     image = ts.types['sensor_msgs/msg/Image']

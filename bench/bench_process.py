@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stereofas_ros.core.offline import (  # noqa: E402
+from stereofas_ros.offline.process import (
     FrameProcessor,
     iter_frames,
     open_bag,
@@ -39,7 +39,7 @@ from stereofas_ros.core.offline import (  # noqa: E402
     record_synthetic_session,
     resolve_calibration,
 )
-from stereofas_ros.core.synthetic import SyntheticConfig  # noqa: E402
+from stereofas_ros.sources import SyntheticConfig
 
 
 def per_frame_ms(bag: Path, frames: int = 30) -> dict[str, float]:

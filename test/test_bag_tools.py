@@ -22,18 +22,19 @@ from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import Reader, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from stereofas_ros.core.bagio import (
+from stereofas_ros.bag import (
     BagPlayback,
     BagWriter,
     ReplayClock,
     bag_info,
+    check_bag,
     make_qos,
     parse_remaps,
     read_bag_summary,
+    repair_bag,
     select_topics,
 )
-from stereofas_ros.core.bagrepair import check_bag, repair_bag
-from stereofas_ros.core.errors import BagError, ConfigError
+from stereofas_ros.errors import BagError, ConfigError
 from stereofas_ros.ros.launch import NodeProcess
 
 TS = get_typestore(Stores.ROS2_KILTED)

@@ -17,14 +17,14 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
-from stereofas_ros.core.bagio import (
+from stereofas_ros.bag import (
     SEQUENCE_NUMBER_UNSUPPORTED,
     BagWriter,
     SequenceTracker,
     make_qos,
     read_bag_summary,
 )
-from stereofas_ros.core.errors import BagError
+from stereofas_ros.errors import BagError
 
 TS = get_typestore(Stores.ROS2_KILTED)
 IMAGE = 'sensor_msgs/msg/Image'
@@ -423,7 +423,8 @@ def test_sequence_tracker_topics_are_separate():
 
 
 def _write_mixed(path: Path, chunks_installed: bool, monkeypatch) -> bytes:
-    from stereofas_ros.core import bagio, mcapchunks
+    from stereofas_ros.bag import io as bagio
+    from stereofas_ros.bag import mcapchunks
 
     monkeypatch.setattr(bagio.mcapchunks, 'install',
                         mcapchunks.install if chunks_installed else (lambda storage: False))

@@ -6,10 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from stereofas_ros.core import boards as B
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-from stereofas_ros.core.camera import CameraModel, Extrinsics, Intrinsics
-from stereofas_ros.core.errors import CalibrationError
+from stereofas_ros.calibration import boards as B
+from stereofas_ros.camera import CameraModel, Extrinsics, Intrinsics, default_rig_dir, load_rig
+from stereofas_ros.errors import CalibrationError
 
 RIG = load_rig(default_rig_dir())
 RING = B.CircleGridBoard(9, 6, 0.03, ring=True)  # the paper's ring board

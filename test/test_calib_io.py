@@ -10,11 +10,14 @@ import numpy as np
 import pytest
 import yaml
 
-from stereofas_ros.core import calib_io
-from stereofas_ros.core.calib_io import (
+from stereofas_ros.camera import (
+    CameraModel,
+    Distortion,
+    DistortionModel,
+    Extrinsics,
+    Intrinsics,
     Projector,
     Rig,
-    atomic_write_text,
     camera_model_from_dict,
     camera_model_to_dict,
     camera_model_to_yaml,
@@ -28,14 +31,9 @@ from stereofas_ros.core.calib_io import (
     save_projector,
     save_rig,
 )
-from stereofas_ros.core.camera import (
-    CameraModel,
-    Distortion,
-    DistortionModel,
-    Extrinsics,
-    Intrinsics,
-)
-from stereofas_ros.core.errors import CalibrationError
+from stereofas_ros.camera import files as calib_io
+from stereofas_ros.errors import CalibrationError
+from stereofas_ros.files import atomic_write_text
 
 # A file exactly as ROS camera_calibration / camera_calibration_parsers write it (C++ writer
 # style: "0." and "1." literals, exponent floats, flow sequences with inner spaces).

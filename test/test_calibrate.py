@@ -22,15 +22,7 @@ import numpy as np
 import pytest
 import yaml
 
-from stereofas_ros.cli import main as cli_main
-from stereofas_ros.core import boards as B
-from stereofas_ros.core.calib_io import (
-    default_rig_dir,
-    load_camera_model,
-    load_extrinsics,
-    load_rig,
-)
-from stereofas_ros.core.calibrate import (
+from stereofas_ros.calibration import (
     QualityGates,
     calibrate_mono,
     calibrate_stereo,
@@ -40,8 +32,18 @@ from stereofas_ros.core.calibrate import (
     report_size,
     write_calibration,
 )
-from stereofas_ros.core.camera import CameraModel, Extrinsics, distort_normalized
-from stereofas_ros.core.errors import CalibrationError
+from stereofas_ros.calibration import boards as B
+from stereofas_ros.camera import (
+    CameraModel,
+    Extrinsics,
+    default_rig_dir,
+    distort_normalized,
+    load_camera_model,
+    load_extrinsics,
+    load_rig,
+)
+from stereofas_ros.cli import main as cli_main
+from stereofas_ros.errors import CalibrationError
 
 RIG = load_rig(default_rig_dir())
 T_TRUE = Extrinsics.create(

@@ -11,17 +11,17 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import CameraInfo
 from std_srvs.srv import Trigger
 
-from stereofas_ros.core.calib_io import (
+from stereofas_ros.camera import (
     default_rig_dir,
     load_camera_model,
     load_extrinsics,
     load_projector,
     load_rig,
 )
-from stereofas_ros.core.depth import load_reference_png
-from stereofas_ros.core.synthetic import SceneKind, SyntheticCamera, SyntheticConfig
+from stereofas_ros.depth import load_reference_png
 from stereofas_ros.nodes.calibration_service import CalibrationService
 from stereofas_ros.nodes.camera_driver import CameraDriver
+from stereofas_ros.sources import SceneKind, SyntheticCamera, SyntheticConfig
 
 
 def call(node: Node, name: str, timeout: float = 30.0) -> Trigger.Response:
@@ -147,8 +147,8 @@ def test_capture_reference_reproduces_the_projector(ros_context, spinner, mt_spi
 def test_reference_capture_then_depth_calibration(ros_context, spinner, mt_spinner, tmp_path):
     """The node's reference, then walls at two more distances: f*b within 0.5 %, z0 within
     2 mm of the synthetic rig (issue 3's depth calibration on issue 5's capture)."""
-    from stereofas_ros.core.calib_io import Projector
-    from stereofas_ros.core.depth import calibrate_projector
+    from stereofas_ros.camera import Projector
+    from stereofas_ros.depth import calibrate_projector
 
     proj = _capture_reference(ros_context, spinner, mt_spinner, tmp_path, frames=8)
     reference = load_reference_png(proj.reference)

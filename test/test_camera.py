@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
-from stereofas_ros.core.camera import (
+from stereofas_ros.camera import (
     CameraModel,
     Distortion,
     DistortionModel,
@@ -20,7 +20,7 @@ from stereofas_ros.core.camera import (
     paper_order_to_opencv,
     undistort_normalized,
 )
-from stereofas_ros.core.errors import CalibrationError
+from stereofas_ros.errors import CalibrationError
 
 # ---------------------------------------------------------------------------- helpers
 

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
+from stereofas_ros.align import DepthToColor
+from stereofas_ros.camera import default_rig_dir, load_rig
 from stereofas_ros.cli import main
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-from stereofas_ros.core.d2c import DepthToColor
-from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig
+from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
 RIG = default_rig_dir()
 

@@ -8,9 +8,9 @@ import sys
 import cv2
 import numpy as np
 
+from stereofas_ros.camera import default_rig_dir, load_rig
 from stereofas_ros.cli import main
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig
+from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
 RIG = default_rig_dir()
 

@@ -15,8 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo, Image
 
-from stereofas_ros.core.camera import CameraModel, Distortion, Extrinsics, Intrinsics
-from stereofas_ros.core.errors import CalibrationError, ImageFormatError
+from stereofas_ros.camera import CameraModel, Distortion, Extrinsics, Intrinsics
+from stereofas_ros.errors import CalibrationError, ImageFormatError
 from stereofas_ros.ros.conversions import (
     ENCODINGS,
     camera_info_from_model,

@@ -16,9 +16,7 @@ import cv2
 import numpy as np
 import pytest
 
-from stereofas_ros.core.calib_io import Rig, default_rig_dir, load_rig
-from stereofas_ros.core.camera import CameraModel, Distortion, Extrinsics, Intrinsics
-from stereofas_ros.core.d2c import (
+from stereofas_ros.align import (
     CLOUD_DTYPE,
     POINT_FIELDS,
     POINT_STEP,
@@ -30,8 +28,17 @@ from stereofas_ros.core.d2c import (
     point_cloud,
     register_image,
 )
-from stereofas_ros.core.errors import CalibrationError, ConfigError, ImageFormatError
-from stereofas_ros.core.synthetic import Material, SyntheticCamera, SyntheticConfig
+from stereofas_ros.camera import (
+    CameraModel,
+    Distortion,
+    Extrinsics,
+    Intrinsics,
+    Rig,
+    default_rig_dir,
+    load_rig,
+)
+from stereofas_ros.errors import CalibrationError, ConfigError, ImageFormatError
+from stereofas_ros.sources import Material, SyntheticCamera, SyntheticConfig
 
 NO_FILL = D2COptions(fill_upsampling_holes=False)
 SCENES = {
@@ -481,7 +488,7 @@ def test_absurd_depths_are_dropped_not_wrapped():
 
 
 def test_core_imports_no_ros():
-    code = ('import sys; import stereofas_ros.core.d2c, stereofas_ros.core.sync; '
+    code = ('import sys; import stereofas_ros.align.d2c, stereofas_ros.pipeline.sync; '
             'bad = [m for m in sys.modules if m == "rclpy" or m.endswith("_msgs")]; '
             'print(bad); sys.exit(1 if bad else 0)')
     res = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

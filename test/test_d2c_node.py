@@ -13,9 +13,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-from stereofas_ros.core.d2c import DepthToColor
-from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig
+from stereofas_ros.align import DepthToColor
+from stereofas_ros.camera import default_rig_dir, load_rig
 from stereofas_ros.nodes.d2c_aligner import D2CAligner
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
@@ -24,6 +23,7 @@ from stereofas_ros.ros.conversions import (
     stamp_to_ns,
     transform_from_extrinsics,
 )
+from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
 RELIABLE = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

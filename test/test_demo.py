@@ -11,8 +11,8 @@ import re
 import subprocess
 import sys
 
-from stereofas_ros.core.bagio import read_bag_summary
-from stereofas_ros.core.session import read_session_yaml
+from stereofas_ros.bag import read_bag_summary
+from stereofas_ros.session import read_session_yaml
 
 TOPICS = ('/camera/rgb/image_raw', '/camera/ir/image_raw', '/camera/speckle/image_raw',
           '/camera/rgb/camera_info', '/camera/depth/image_raw', '/camera/depth/camera_info',

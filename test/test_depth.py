@@ -17,8 +17,8 @@ import cv2
 import numpy as np
 import pytest
 
-from stereofas_ros.core.calib_io import Projector, default_rig_dir, load_projector, load_rig
-from stereofas_ros.core.depth import (
+from stereofas_ros.camera import Projector, default_rig_dir, load_projector, load_rig
+from stereofas_ros.depth import (
     BinocularDepth,
     MatcherConfig,
     SpeckleDepth,
@@ -31,8 +31,8 @@ from stereofas_ros.core.depth import (
     load_reference_png,
     save_projector_calibration,
 )
-from stereofas_ros.core.errors import CalibrationError, ConfigError, ImageFormatError
-from stereofas_ros.core.synthetic import (
+from stereofas_ros.errors import CalibrationError, ConfigError, ImageFormatError
+from stereofas_ros.sources import (
     Material,
     SceneKind,
     SyntheticCamera,

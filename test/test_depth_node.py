@@ -13,8 +13,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig
+from stereofas_ros.camera import default_rig_dir, load_rig
 from stereofas_ros.nodes.speckle_depth import SpeckleDepthNode
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
@@ -22,6 +21,7 @@ from stereofas_ros.ros.conversions import (
     numpy_to_image,
     stamp_to_ns,
 )
+from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 FRAME = 'camera_ir_optical_frame'

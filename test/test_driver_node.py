@@ -15,8 +15,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_camera_model, load_rig
-from stereofas_ros.core.camera import Intrinsics
+from stereofas_ros.camera import Intrinsics, default_rig_dir, load_camera_model, load_rig
 from stereofas_ros.nodes.camera_driver import CameraDriver
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,

@@ -24,13 +24,16 @@ import yaml
 from conftest import read_bag_messages, wait_until
 from rosbags.rosbag2 import Reader
 
-from stereofas_ros.core.calib_io import default_rig_dir, load_extrinsics, load_rig, save_extrinsics
-from stereofas_ros.core.camera import Extrinsics
-from stereofas_ros.core.d2c import DepthToColor, make_rgbi
-from stereofas_ros.core.offline import (
-    ALIGNED_TOPICS,
-    CAMERA_INFO,
-    IMAGE,
+from stereofas_ros.align import DepthToColor, make_rgbi
+from stereofas_ros.camera import (
+    Extrinsics,
+    default_rig_dir,
+    load_extrinsics,
+    load_rig,
+    save_extrinsics,
+)
+from stereofas_ros.contract import ALIGNED_TOPICS, CAMERA_INFO, IMAGE
+from stereofas_ros.offline.process import (
     LABEL_H,
     FrameGrouper,
     decode,
@@ -39,7 +42,7 @@ from stereofas_ros.core.offline import (
     process_bag,
     record_synthetic_session,
 )
-from stereofas_ros.core.session import SessionMetadata, read_session_yaml
+from stereofas_ros.session import SessionMetadata, read_session_yaml
 
 FRAMES = 24
 NS = '/camera'
@@ -137,7 +140,7 @@ def test_process_outputs_every_frame_with_the_input_stamps(session, processed):
     np.testing.assert_array_equal(first['aligned/camera_info'].k, rig.rgb.K.ravel())
     np.testing.assert_array_equal(first['depth/camera_info'].k, rig.ir.K.ravel())
     # The depth is right (synthetic ground truth), the RGBI holds the RGB and aligned IR.
-    from stereofas_ros.core.synthetic import SyntheticCamera, SyntheticConfig
+    from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
     truth = SyntheticCamera(rig, SyntheticConfig()).render(FRAMES - 1)
     depth = img(by_stamp(got[f'{NS}/depth/image_raw'])[stamps[-1]])
@@ -284,7 +287,7 @@ def test_process_results_do_not_depend_on_how_they_travel(session, processed, tm
                                                            monkeypatch):
     """--jobs 2 moves frames and results through shared memory, or through the pipes when
     they do not fit: the same bag as one process, and no shared memory left behind."""
-    from stereofas_ros.core import offline
+    from stereofas_ros.offline import process as offline
 
     before = _shm_segments()
     one = process_bag(session, tmp_path / 'one' / 'bag', jobs=1)
@@ -561,7 +564,7 @@ def test_frame_grouper_orders_by_stamp_and_survives_drops_and_repeats():
 
 
 def test_core_offline_imports_no_ros():
-    code = ('import sys, stereofas_ros.core.offline; '
+    code = ('import sys, stereofas_ros.offline.process; '
             'print(sorted(m for m in sys.modules if m.startswith("rclpy") or '
             'm.endswith("_msgs")))')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

@@ -18,7 +18,10 @@ from catkin_pkg.package import parse_package
 import stereofas_ros
 
 REPO = Path(__file__).resolve().parents[1]
-CORE = REPO / 'stereofas_ros' / 'core'
+PKG = REPO / 'stereofas_ros'
+# The pure packages (README "Layout"): no rclpy, no message packages.
+PURE = ('contract', 'errors', 'files', 'camera', 'depth', 'align', 'calibration', 'pipeline',
+        'sources', 'bag', 'session', 'offline')
 NODE_NAMES = ['camera_driver', 'speckle_depth', 'd2c_aligner', 'calibration_service',
               'session_recorder', 'bag_replay']
 SUBPROCESS_TIMEOUT = 120  # s; a guard against hangs, not a performance assertion
@@ -125,7 +128,7 @@ def test_pip_install_gives_the_ros_share_layout(installed):
     if (REPO / 'config' / 'fastdds_shm.xml').exists():
         assert (share / 'config' / 'fastdds_shm.xml').is_file()
     site_pkg = installed['site'] / 'stereofas_ros'
-    assert (site_pkg / 'core' / 'camera.py').is_file()
+    assert (site_pkg / 'camera' / 'model.py').is_file()
     assert (site_pkg / 'data' / 'patterns' / 'astra' / 'astra_infinity.png').is_file()
 
 
@@ -157,8 +160,8 @@ def test_installed_camera_driver_help_exits_0(installed):
 def test_installed_copy_finds_its_share_dir(installed):
     code = (
         'import json, stereofas_ros\n'
-        'from stereofas_ros.core.calib_io import default_rig_dir, load_rig, share_dir\n'
-        'from stereofas_ros.core.synthetic import PATTERN_DIR\n'
+        'from stereofas_ros.camera import default_rig_dir, load_rig, share_dir\n'
+        'from stereofas_ros.sources.synthetic import PATTERN_DIR\n'
         'rig = load_rig(default_rig_dir())\n'
         'print(json.dumps({"module": stereofas_ros.__file__, "share": str(share_dir()),\n'
         '                  "rig": str(default_rig_dir()), "ir_width": rig.ir.width,\n'
@@ -193,25 +196,31 @@ def _is_ros_module(name: str) -> bool:
         p.endswith('_msgs') or p.endswith('_srvs') for p in parts)
 
 
-def test_core_imports_no_ros_at_runtime():
+def test_pure_packages_import_no_ros_at_runtime():
     code = (
         'import importlib, json, pkgutil, sys\n'
-        'import stereofas_ros.core as core\n'
-        'names = [m.name for m in pkgutil.walk_packages(core.__path__, core.__name__ + ".")]\n'
-        'for n in names:\n'
-        '    importlib.import_module(n)\n'
-        'print(json.dumps({"core": names, "loaded": sorted(sys.modules)}))\n'
+        f'pure = {PURE!r}\n'
+        'names = []\n'
+        'for p in pure:\n'
+        '    m = importlib.import_module("stereofas_ros." + p)\n'
+        '    names.append(m.__name__)\n'
+        '    for info in pkgutil.walk_packages(getattr(m, "__path__", []), m.__name__ + "."):\n'
+        '        importlib.import_module(info.name)\n'
+        '        names.append(info.name)\n'
+        'print(json.dumps({"pure": names, "loaded": sorted(sys.modules)}))\n'
     )
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
                           cwd='/tmp', timeout=SUBPROCESS_TIMEOUT)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
-    expected = {f'stereofas_ros.core.{p.stem}' for p in CORE.glob('*.py')
+    expected = {'stereofas_ros.' + str(p.relative_to(PKG).with_suffix('')).replace('/', '.')
+                for name in PURE for p in (PKG.glob(f'{name}/**/*.py') if (PKG / name).is_dir()
+                                           else [PKG / f'{name}.py'])
                 if p.stem != '__init__'}
-    assert expected <= set(out['core'])
-    assert {'stereofas_ros.core.camera', 'stereofas_ros.core.synthetic'} <= expected
+    assert expected <= set(out['pure'])
+    assert {'stereofas_ros.camera.model', 'stereofas_ros.sources.synthetic'} <= expected
     ros = [n for n in out['loaded'] if _is_ros_module(n)]
-    assert ros == [], f'the core pulled in ROS modules: {ros}'
+    assert ros == [], f'the pure packages pulled in ROS modules: {ros}'
 
 
 def test_is_ros_module_helper():
@@ -221,32 +230,30 @@ def test_is_ros_module_helper():
     assert not _is_ros_module('numpy') and not _is_ros_module('rosbags.typesys')
 
 
-def _imported_modules(path: Path) -> list[str]:
-    tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
-    names = []
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.extend(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
-            names.append(node.module)
-        elif (isinstance(node, ast.Call) and getattr(node.func, 'attr', getattr(
-                node.func, 'id', None)) in ('import_module', '__import__') and node.args
-              and isinstance(node.args[0], ast.Constant) and isinstance(node.args[0].value,
-                                                                        str)):
-            names.append(node.args[0].value)
-    return names
+def test_import_linter_contracts_hold():
+    """The layering of pyproject.toml ([tool.importlinter]) and the no-ROS rule of the pure
+    packages, checked by import-linter itself."""
+    exe = Path(sys.executable).with_name('lint-imports')
+    proc = subprocess.run([str(exe), '--no-cache'], capture_output=True, text=True, cwd=REPO,
+                          timeout=SUBPROCESS_TIMEOUT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'Contracts: 2 kept, 0 broken' in proc.stdout
 
 
-def test_core_sources_import_no_ros():
-    files = sorted(CORE.rglob('*.py'))
-    assert len(files) >= 6
-    offenders = {str(p.relative_to(REPO)): [n for n in _imported_modules(p)
-                                            if _is_ros_module(n)] for p in files}
-    offenders = {k: v for k, v in offenders.items() if v}
-    assert offenders == {}
-    # the scan itself works: it sees the imports of a node-side module
-    conversions = REPO / 'stereofas_ros' / 'ros' / 'conversions.py'
-    assert any(_is_ros_module(n) for n in _imported_modules(conversions))
+def test_no_private_name_crosses_a_module():
+    """``from a import _b`` only inside one module's own tests: a private name never crosses
+    a module boundary of the package (ruff's PLC2701 exempts imports inside a package, the
+    case this checks; so this is a few lines of ast)."""
+    offenders = []
+    for path in sorted(PKG.rglob('*.py')):
+        tree = ast.parse(path.read_text(encoding='utf-8'), filename=str(path))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and (
+                    node.level > 0 or node.module.startswith('stereofas_ros')):
+                offenders += [f'{path.relative_to(REPO)}:{node.lineno} {a.name}'
+                              for a in node.names if a.name.startswith('_')
+                              and not a.name.startswith('__')]
+    assert offenders == []
 
 
 def test_readme_python_example_runs_without_ros():

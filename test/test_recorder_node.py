@@ -15,9 +15,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from stereofas_ros.core.session import read_session_yaml
 from stereofas_ros.nodes.session_recorder import SessionRecorder
 from stereofas_ros.ros.conversions import numpy_to_image
+from stereofas_ros.session import read_session_yaml
 
 N = 40
 META = {'subject_id': 'subj-01', 'attack_type': 'print', 'pai_id': 'A4-gloss-3',

@@ -28,7 +28,7 @@ from test_bag_tools import (
     record_session,
 )
 
-from stereofas_ros.core.errors import StereofasError
+from stereofas_ros.errors import StereofasError
 from stereofas_ros.nodes.bag_replay import BagReplay
 from stereofas_ros.ros.launch import NodeProcess
 

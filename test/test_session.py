@@ -12,8 +12,8 @@ import yaml
 from hypothesis import given
 from hypothesis import strategies as st
 
-from stereofas_ros.core.errors import SessionError
-from stereofas_ros.core.session import (
+from stereofas_ros.errors import SessionError
+from stereofas_ros.session import (
     AttackType,
     SessionMetadata,
     copy_calibration,

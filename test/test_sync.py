@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stereofas_ros.core.errors import ConfigError
-from stereofas_ros.core.sync import (
+from stereofas_ros.errors import ConfigError
+from stereofas_ros.pipeline import (
     ApproximateSynchronizer,
     ExactSynchronizer,
     SyncedSet,

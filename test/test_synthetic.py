@@ -10,9 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from stereofas_ros.core.calib_io import Rig, default_rig_dir, load_rig
-from stereofas_ros.core.errors import ConfigError
-from stereofas_ros.core.synthetic import (
+from stereofas_ros.camera import Rig, default_rig_dir, load_rig
+from stereofas_ros.errors import ConfigError
+from stereofas_ros.sources import (
     Material,
     SceneKind,
     SyntheticCamera,
@@ -285,7 +285,7 @@ def test_face_relief_has_no_cliffs(smooth):
     inside 80 % of the head ellipse the relief changes by at most ~1 mm (measured 1.05 mm on
     the nose's flanks). A step of several mm would be a fake depth edge for every depth and
     D2C check to trip on."""
-    from stereofas_ros.core.synthetic import FACE_HALF_H, FACE_HALF_W, TEX_RES
+    from stereofas_ros.sources import FACE_HALF_H, FACE_HALF_W, TEX_RES
 
     tex = face_texture(smooth)
     h = tex[..., 0].astype(np.float64)
@@ -513,8 +513,8 @@ def test_shipped_reference_is_the_synthetic_cameras():
     """config/rig/reference.png is what the default synthetic camera sees at z0 (no drift)."""
     import cv2
 
-    from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-    from stereofas_ros.core.synthetic import SyntheticCamera
+    from stereofas_ros.camera import default_rig_dir, load_rig
+    from stereofas_ros.sources import SyntheticCamera
 
     rig = load_rig(default_rig_dir())
     shipped = cv2.imread(rig.projector.reference, cv2.IMREAD_UNCHANGED)
@@ -525,9 +525,9 @@ def test_shipped_reference_is_the_synthetic_cameras():
 def test_board_scene_through_both_cameras():
     """scene='board': the ring board, a new pose each frame, found in IR and RGB at the
     projections of its true pose through each camera (distortion included)."""
-    from stereofas_ros.core.boards import project_board
-    from stereofas_ros.core.calib_io import default_rig_dir, load_rig
-    from stereofas_ros.core.synthetic import SceneKind, SyntheticCamera, SyntheticConfig
+    from stereofas_ros.calibration import project_board
+    from stereofas_ros.camera import default_rig_dir, load_rig
+    from stereofas_ros.sources import SceneKind, SyntheticCamera, SyntheticConfig
 
     rig = load_rig(default_rig_dir())
     cam = SyntheticCamera(rig, SyntheticConfig(scene=SceneKind.BOARD, board_poses=5))

@@ -11,7 +11,7 @@ import importlib
 import pkgutil
 import sys
 
-from ..core.errors import StereofasError
+from stereofas_ros.errors import StereofasError
 
 
 def build_parser() -> argparse.ArgumentParser:

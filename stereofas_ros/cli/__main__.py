@@ -1,3 +1,3 @@
-from . import main
+from stereofas_ros.cli import main
 
 raise SystemExit(main())

@@ -7,7 +7,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core.errors import ImageFormatError
+from stereofas_ros.errors import ImageFormatError
 
 
 def read_image(path: str | Path, *, color: bool = False, dtype=None, what: str = 'image'

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from ..core.calib_io import load_camera_model, load_extrinsics
-from ..core.d2c import D2COptions, DepthToColor, make_rgbi
-from ..core.errors import StereofasError
-from ._io import read_image, write_image
+from stereofas_ros.align import D2COptions, DepthToColor, make_rgbi
+from stereofas_ros.camera import load_camera_model, load_extrinsics
+from stereofas_ros.cli._io import read_image, write_image
+from stereofas_ros.errors import StereofasError
 
 
 def add_parser(sub) -> None:

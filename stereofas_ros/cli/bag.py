@@ -6,8 +6,8 @@ import json
 from datetime import datetime, timezone
 from typing import Any
 
-from ..core.bagio import bag_info
-from ..core.bagrepair import repair_bag
+from stereofas_ros.bag import bag_info, repair_bag
+from stereofas_ros.contract import SESSION_KEY
 
 
 def add_parser(sub) -> None:
@@ -78,7 +78,7 @@ def format_info(info: dict[str, Any]) -> str:
         lines.append(f'session.yaml: {info["session_yaml"]}')
     if info.get('session_problem'):
         lines.append(f'warning: {info["session_problem"]}')
-    other = {k: v for k, v in info['custom_data'].items() if k != 'stereofas.session'}
+    other = {k: v for k, v in info['custom_data'].items() if k != SESSION_KEY}
     if other:
         lines.append('custom data:')
         lines += [f'  {k}: {v}' for k, v in sorted(other.items())]

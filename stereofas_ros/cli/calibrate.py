@@ -22,15 +22,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..core.boards import BoardKind, Detection, make_board
-from ..core.calibrate import (
+from stereofas_ros.calibration import (
     WORSE_RATIO,
+    BoardKind,
     CalibrationResults,
+    Detection,
     QualityGates,
     calibrate_views,
+    make_board,
     write_calibration,
 )
-from ..core.errors import CalibrationError, ImageFormatError
+from stereofas_ros.errors import CalibrationError, ImageFormatError
 
 
 def add_parser(sub) -> None:

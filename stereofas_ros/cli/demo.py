@@ -7,12 +7,12 @@ import random
 import tempfile
 from pathlib import Path
 
-from ..core.bagio import read_bag_summary
-from ..core.errors import StereofasError
-from ..core.session import read_session_yaml
-from ..core.synthetic import Material
-from ..ros.dds import apply_default_dds_profile
-from ..ros.launch import NodeProcess
+from stereofas_ros.bag import read_bag_summary
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.ros.dds import apply_default_dds_profile
+from stereofas_ros.ros.launch import NodeProcess
+from stereofas_ros.session import read_session_yaml
+from stereofas_ros.sources import Material
 
 CAMERA_TOPICS = ['/camera/rgb/image_raw', '/camera/ir/image_raw', '/camera/speckle/image_raw']
 PIPELINE = ['speckle_depth', 'd2c_aligner']  # between the driver and the recorder
@@ -47,7 +47,7 @@ def run(args) -> int:
     import rclpy
     from rclpy.node import Node
 
-    from ..ros.client import spin_for, trigger, wait_for_topics
+    from stereofas_ros.ros.client import spin_for, trigger, wait_for_topics
 
     out = Path(args.out).resolve()
     logs = Path(tempfile.mkdtemp(prefix='stereofas_demo_logs_'))

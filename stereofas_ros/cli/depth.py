@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..core.calib_io import Projector, load_camera_model, load_projector
-from ..core.depth import BinocularDepth, MatcherConfig, SpeckleDepth
-from ..core.errors import StereofasError
-from ._io import read_image, write_image
+from stereofas_ros.camera import Projector, load_camera_model, load_projector
+from stereofas_ros.cli._io import read_image, write_image
+from stereofas_ros.depth import BinocularDepth, MatcherConfig, SpeckleDepth
+from stereofas_ros.errors import StereofasError
 
 
 def add_parser(sub) -> None:

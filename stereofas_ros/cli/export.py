@@ -3,8 +3,8 @@ metadata and calibration) from a recorded session."""
 
 from __future__ import annotations
 
-from ..core.offline import export_bag
-from .process import ProgressBar, add_common, print_notes
+from stereofas_ros.cli.process import ProgressBar, add_common, print_notes
+from stereofas_ros.offline.process import export_bag
 
 
 def add_parser(sub) -> None:

@@ -3,8 +3,8 @@ alignment, and depth edges over the RGB image)."""
 
 from __future__ import annotations
 
-from ..core.offline import preview_bag
-from .process import add_common, print_notes
+from stereofas_ros.cli.process import add_common, print_notes
+from stereofas_ros.offline.process import preview_bag
 
 
 def add_parser(sub) -> None:

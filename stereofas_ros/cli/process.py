@@ -8,7 +8,7 @@ import sys
 import time
 from typing import TextIO
 
-from ..core.offline import Report, process_bag
+from stereofas_ros.offline.process import Report, process_bag
 
 
 def default_jobs() -> int:

@@ -26,11 +26,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_srvs.srv import Trigger
 
-from ..core.bagio import BagPlayback, ReplayClock, parse_remaps, select_topics
-from ..core.errors import BagError, ConfigError, StereofasError
-from ..ros.conversions import ns_to_stamp
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
+from stereofas_ros.bag import BagPlayback, ReplayClock, parse_remaps, select_topics
+from stereofas_ros.errors import BagError, ConfigError, StereofasError
+from stereofas_ros.ros.conversions import ns_to_stamp
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
 
 ACK_TIMEOUT_S = 2.0  # at the end, wait this long for reliable subscribers to get everything
 

@@ -25,26 +25,27 @@ from sensor_msgs.msg import Image
 from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
-from ..core.boards import BoardKind, make_board
-from ..core.calib_io import default_rig_dir, load_projector
-from ..core.calibrate import (
+from stereofas_ros.calibration import (
+    BoardKind,
     QualityGates,
     calibrate_views,
     calibration_problems,
+    make_board,
     points_coverage,
     write_calibration,
 )
-from ..core.depth import build_reference, save_projector_calibration
-from ..core.errors import StereofasError
-from ..core.sync import ExactSynchronizer
-from ..ros.conversions import (
+from stereofas_ros.camera import default_rig_dir, load_projector
+from stereofas_ros.depth import build_reference, save_projector_calibration
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline import ExactSynchronizer
+from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     image_to_numpy,
     stamp_to_ns,
     transform_from_extrinsics,
 )
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
 
 SPECS = [
     Param('board', 'circles', "board type (circles: the paper's ring board)",

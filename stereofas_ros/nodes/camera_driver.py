@@ -19,24 +19,31 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
 
-from ..core.calib_io import (
+from stereofas_ros.camera import (
+    CameraModel,
     default_rig_dir,
     load_camera_model,
     load_rig,
     save_camera_model,
 )
-from ..core.camera import CameraModel
-from ..core.errors import CalibrationError, StereofasError
-from ..core.sources import Capture, FrameSource, OpenCVSource, SyntheticSource
-from ..core.synthetic import Material, SceneKind, SyntheticConfig
-from ..ros.conversions import (
+from stereofas_ros.errors import CalibrationError, StereofasError
+from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     model_from_camera_info,
     numpy_to_image,
     transform_from_extrinsics,
 )
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
+from stereofas_ros.sources import (
+    Capture,
+    FrameSource,
+    Material,
+    OpenCVSource,
+    SceneKind,
+    SyntheticConfig,
+    SyntheticSource,
+)
 
 STREAMS = ('rgb', 'ir')
 SOURCES = ('synthetic', 'opencv')

@@ -17,12 +17,17 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from ..core.calib_io import load_extrinsics
-from ..core.camera import Extrinsics
-from ..core.d2c import POINT_FIELDS, D2COptions, DepthToColor, align_frame, pack_point_cloud
-from ..core.errors import StereofasError
-from ..core.sync import make_synchronizer
-from ..ros.conversions import (
+from stereofas_ros.align import (
+    POINT_FIELDS,
+    D2COptions,
+    DepthToColor,
+    align_frame,
+    pack_point_cloud,
+)
+from stereofas_ros.camera import Extrinsics, load_extrinsics
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline import make_synchronizer
+from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     extrinsics_from_transform,
     image_to_numpy,
@@ -31,8 +36,8 @@ from ..ros.conversions import (
     point_cloud_to_msg,
     stamp_to_ns,
 )
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
 
 IMAGES = ('depth', 'ir', 'rgb')
 # Each frame is paired with the camera_info of the same capture (they share its stamp).

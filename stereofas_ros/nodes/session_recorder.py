@@ -17,19 +17,20 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from ..core.bagio import BagWriter, SequenceTracker
-from ..core.bagio import make_qos as bag_qos
-from ..core.calib_io import RIG_FILES, default_rig_dir, load_projector
-from ..core.errors import StereofasError
-from ..core.session import (
+from stereofas_ros.bag import BagWriter, SequenceTracker
+from stereofas_ros.bag import make_qos as bag_qos
+from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
+from stereofas_ros.contract import SESSION_KEY
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
+from stereofas_ros.session import (
     AttackType,
     SessionMetadata,
     copy_calibration,
     create_session_dir,
     write_session_yaml,
 )
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
 
 # The topics of the DESIGN.md contract that 'auto' records, relative to the camera namespace.
 # aligned/points is left out (6 MB a frame, and derivable from aligned depth + RGB + the
@@ -94,7 +95,7 @@ class _Session:
         self.metadata = metadata
         self.started = started
         self.bag = BagWriter(folder / 'bag')
-        self.bag.set_custom_data('stereofas.session', metadata.to_yaml())
+        self.bag.set_custom_data(SESSION_KEY, metadata.to_yaml())
         self.seq = SequenceTracker()
         self.subscriptions: dict[str, Any] = {}
         self.calibration: list[Path] = []

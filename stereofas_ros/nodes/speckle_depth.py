@@ -16,13 +16,18 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from ..core.calib_io import Projector, default_rig_dir, load_projector
-from ..core.depth import BinocularDepth, MatcherConfig, SpeckleDepth, load_reference_png
-from ..core.errors import StereofasError
-from ..core.sync import make_synchronizer
-from ..ros.conversions import image_to_numpy, model_from_camera_info, numpy_to_image, stamp_to_ns
-from ..ros.params import Param, check_update, declare, make_qos, qos_params
-from ..ros.runner import run_node
+from stereofas_ros.camera import Projector, default_rig_dir, load_projector
+from stereofas_ros.depth import BinocularDepth, MatcherConfig, SpeckleDepth, load_reference_png
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline import make_synchronizer
+from stereofas_ros.ros.conversions import (
+    image_to_numpy,
+    model_from_camera_info,
+    numpy_to_image,
+    stamp_to_ns,
+)
+from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.runner import run_node
 
 IR_ENCODINGS = ('mono8', 'mono16', '8UC1', '16UC1')
 _DEFAULT = MatcherConfig()

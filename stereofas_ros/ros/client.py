@@ -9,7 +9,7 @@ import rclpy
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ..core.errors import StereofasError
+from stereofas_ros.errors import StereofasError
 
 
 def wait_for_topics(node: Node, topics: Iterable[str], timeout: float) -> None:

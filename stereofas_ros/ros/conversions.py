@@ -20,14 +20,14 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import TransformStamped
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2, PointField
 
-from stereofas_ros.core.calib_io import camera_model_from_info
-from stereofas_ros.core.camera import (
+from stereofas_ros.camera import (
     CameraModel,
     Extrinsics,
+    camera_model_from_info,
     matrix_from_quaternion,
     quaternion_from_matrix,
 )
-from stereofas_ros.core.errors import CalibrationError, ImageFormatError
+from stereofas_ros.errors import CalibrationError, ImageFormatError
 
 NS_PER_S = 1_000_000_000
 HOST_IS_BIGENDIAN = sys.byteorder == 'big'

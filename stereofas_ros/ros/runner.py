@@ -6,8 +6,8 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
-from .dds import apply_default_dds_profile
-from .params import Param
+from stereofas_ros.ros.dds import apply_default_dds_profile
+from stereofas_ros.ros.params import Param
 
 SIGNAL_POLL_S = 0.1  # longest wait before a SIGINT / SIGTERM is seen
 

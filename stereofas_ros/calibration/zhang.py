@@ -30,10 +30,18 @@ import cv2
 import numpy as np
 import yaml
 
-from .boards import Detection, _jacobian_at
-from .calib_io import atomic_write_bytes, atomic_write_text, save_camera_model, save_extrinsics
-from .camera import CameraModel, Distortion, DistortionModel, Extrinsics, Intrinsics
-from .errors import CalibrationError
+from stereofas_ros.calibration.boards import Detection, _jacobian_at
+from stereofas_ros.camera import (
+    CameraModel,
+    Distortion,
+    DistortionModel,
+    Extrinsics,
+    Intrinsics,
+    save_camera_model,
+    save_extrinsics,
+)
+from stereofas_ros.errors import CalibrationError
+from stereofas_ros.files import atomic_write_bytes, atomic_write_text
 
 SUMMARY_FILE = 'summary.yaml'
 EXTRINSICS_FILE = 'extrinsics.yaml'

@@ -27,7 +27,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import ConfigError
+from stereofas_ros.errors import ConfigError
 
 __all__ = ['ApproximateSynchronizer', 'ExactSynchronizer', 'SyncedSet', 'make_synchronizer']
 

@@ -50,55 +50,52 @@ from typing import Any
 import cv2
 import numpy as np
 
-from .bagio import BagPlayback, BagWriter, default_typestore, make_qos
-from .calib_io import (
+from stereofas_ros.align import D2COptions, DepthToColor, align_frame, make_rgbi
+from stereofas_ros.bag import BagPlayback, BagWriter, default_typestore, make_qos
+from stereofas_ros.camera import (
     RIG_FILES,
+    CameraModel,
+    Extrinsics,
     Projector,
     camera_model_from_info,
     default_rig_dir,
     load_camera_model,
     load_extrinsics,
     load_projector,
+    quaternion_from_matrix,
     save_extrinsics,
     save_projector,
 )
-from .camera import CameraModel, Extrinsics, quaternion_from_matrix
-from .d2c import D2COptions, DepthToColor, align_frame, make_rgbi
-from .depth import MatcherConfig, SpeckleDepth, load_reference_png
-from .errors import BagError, CalibrationError, SessionError, StereofasError
-from .session import (
+from stereofas_ros.contract import (
+    ALIGNED_TOPICS,
     CALIBRATION_DIR,
+    CAMERA_INFO,
+    DEPTH_ENCODINGS,
+    DEPTH_TOPICS,
     DIR_MODE,
+    EXTRINSICS_TOPIC,
     FILE_MODE,
+    FRAME_TOPICS,
+    IMAGE,
+    IR_BITS,
+    IR_ENCODINGS,
+    KNOWN_TOPICS,
+    POINTS_TOPIC,
+    RAW_TOPICS,
+    RGB_ENCODINGS,
+    SESSION_KEY,
     SESSION_YAML,
+    SPECKLE_ENCODINGS,
+    TRANSFORM,
+)
+from stereofas_ros.depth import MatcherConfig, SpeckleDepth, load_reference_png
+from stereofas_ros.errors import BagError, CalibrationError, SessionError, StereofasError
+from stereofas_ros.session import (
     SessionMetadata,
     copy_calibration,
     read_session_yaml,
     write_session_yaml,
 )
-
-IMAGE = 'sensor_msgs/msg/Image'
-CAMERA_INFO = 'sensor_msgs/msg/CameraInfo'
-TRANSFORM = 'geometry_msgs/msg/TransformStamped'
-SESSION_KEY = 'stereofas.session'
-
-# Topics relative to the camera namespace (DESIGN.md).
-RAW_TOPICS = ('rgb/image_raw', 'rgb/camera_info', 'ir/image_raw', 'ir/camera_info',
-              'speckle/image_raw', 'speckle/camera_info')
-DEPTH_TOPICS = ('depth/image_raw', 'depth/camera_info')
-ALIGNED_TOPICS = ('aligned/depth/image_raw', 'aligned/ir/image_raw', 'aligned/rgbi/image_raw',
-                  'aligned/camera_info')
-FRAME_TOPICS = RAW_TOPICS + DEPTH_TOPICS + ALIGNED_TOPICS
-EXTRINSICS_TOPIC = 'extrinsics/ir_to_rgb'
-POINTS_TOPIC = 'aligned/points'
-KNOWN_TOPICS = FRAME_TOPICS + (EXTRINSICS_TOPIC, POINTS_TOPIC)
-
-# What the nodes accept (speckle_depth.IR_ENCODINGS, d2c_aligner._process).
-SPECKLE_ENCODINGS = ('mono8', 'mono16', '8UC1', '16UC1')
-IR_ENCODINGS = ('mono8', 'mono16')
-DEPTH_ENCODINGS = ('16UC1', 'mono16')
-RGB_ENCODINGS = ('rgb8', 'bgr8')
-IR_BITS = 10  # d2c_aligner's ir_bits default: significant bits of a mono16 IR image
 
 _PIXEL = {'rgb8': (np.uint8, 3), 'bgr8': (np.uint8, 3), 'rgba8': (np.uint8, 4),
           'bgra8': (np.uint8, 4), '8UC4': (np.uint8, 4), 'mono8': (np.uint8, 1),
@@ -1548,10 +1545,10 @@ def record_synthetic_session(folder: str | os.PathLike[str], frames: int, *,
     config: a :class:`~.synthetic.SyntheticConfig` (default: a live face at 0.5 m).
     copy_reference: also copy the reference PNG (the recorder copies only RIG_FILES).
     """
-    from .synthetic import SyntheticCamera, SyntheticConfig
+    from stereofas_ros.sources import SyntheticCamera, SyntheticConfig
 
     rig_path = Path(rig_dir) if rig_dir is not None else default_rig_dir()
-    from .calib_io import load_rig
+    from stereofas_ros.camera import load_rig
 
     rig = load_rig(rig_path)
     cam = SyntheticCamera(rig, config or SyntheticConfig(fps=fps))

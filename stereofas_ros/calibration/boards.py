@@ -48,8 +48,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .camera import CameraModel, Extrinsics
-from .errors import CalibrationError, ImageFormatError
+from stereofas_ros.camera import CameraModel, Extrinsics
+from stereofas_ros.errors import CalibrationError, ImageFormatError
 
 
 class BoardKind(enum.Enum):

@@ -11,9 +11,9 @@ from typing import Protocol
 
 import numpy as np
 
-from .calib_io import Rig
-from .errors import DeviceError
-from .synthetic import SyntheticCamera, SyntheticConfig
+from stereofas_ros.camera import Rig
+from stereofas_ros.errors import DeviceError
+from stereofas_ros.sources.synthetic import SyntheticCamera, SyntheticConfig
 
 
 @dataclass

@@ -35,8 +35,8 @@ from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from . import mcapchunks
-from .bagrepair import (
+from stereofas_ros.bag import mcapchunks
+from stereofas_ros.bag.repair import (
     METADATA_YAML,
     FileStats,
     check_bag,
@@ -47,7 +47,8 @@ from .bagrepair import (
     sqlite_topic_times,
     topic_entry,
 )
-from .errors import BagError, ConfigError
+from stereofas_ros.contract import DIR_MODE, FILE_MODE, SESSION_KEY
+from stereofas_ros.errors import BagError, ConfigError
 
 BAG_VERSION = 9
 # A crash loses at most about FLUSH_INTERVAL_S + HOUSEKEEPING_PERIOD_S of data.
@@ -55,8 +56,6 @@ FLUSH_INTERVAL_S = 0.6
 HOUSEKEEPING_PERIOD_S = 0.1
 METADATA_INTERVAL_S = 2.0
 FSYNC_INTERVAL_S = 5.0
-DIR_MODE = 0o700
-FILE_MODE = 0o600
 # rmw reports this publication sequence number when the middleware does not support them.
 SEQUENCE_NUMBER_UNSUPPORTED = 2**64 - 1
 _MAX_STAMP = 2**63 - 1
@@ -710,8 +709,9 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
     ``session.yaml`` beside the bag folder); ``dropped`` comes from that session.yaml (None
     when unknown). Raises :class:`BagError` naming the file for a bag that does not read.
     """
-    from .errors import SessionError
-    from .session import SESSION_YAML, read_session_yaml
+    from stereofas_ros.contract import SESSION_YAML
+    from stereofas_ros.errors import SessionError
+    from stereofas_ros.session import read_session_yaml
 
     with BagPlayback(path) as bag:
         times = _topic_times(bag)
@@ -738,7 +738,7 @@ def bag_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             'session_yaml': None,
             'session_problem': None,
         }
-    text = custom.get('stereofas.session')
+    text = custom.get(SESSION_KEY)
     if text:
         try:
             doc = yaml.safe_load(text)

@@ -1,7 +1,7 @@
 """Bag layout checks, the MCAP record reading they need, and repair after a crash.
 
 A recorder killed mid-session leaves an MCAP file without its summary section and footer, and
-the ``metadata.yaml`` that :class:`~stereofas_ros.core.bagio.BagWriter` writes early and
+the ``metadata.yaml`` that :class:`~stereofas_ros.bag.io.BagWriter` writes early and
 refreshes while recording (storage, files, topics, custom data, counts so far).
 :func:`repair_bag` scans the data section record by record (header, schemas, channels, chunks;
 a truncated last record is dropped, the complete records of a truncated uncompressed chunk are
@@ -32,8 +32,9 @@ from typing import Any, BinaryIO
 
 import yaml
 
-from .calib_io import atomic_write_text
-from .errors import BagError
+from stereofas_ros.contract import FILE_MODE
+from stereofas_ros.errors import BagError
+from stereofas_ros.files import atomic_write_text
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 SQLITE_MAGIC = b'SQLite format 3\x00'
@@ -41,7 +42,6 @@ METADATA_YAML = 'metadata.yaml'
 METADATA_KEY = 'rosbag2_bagfile_information'
 ROSBAG2_METADATA_NAME = 'rosbag2'
 STORAGE_SUFFIX = {'mcap': '.mcap', 'sqlite3': '.db3'}
-FILE_MODE = 0o600
 
 OP_HEADER = 0x01
 OP_FOOTER = 0x02
@@ -1068,7 +1068,7 @@ def _qos_from_channel(ch: ChannelInfo, version: int) -> Any:
 def _hash_for(schema: SchemaInfo | None, msgtype: str) -> str:
     if schema is None or not schema.data:
         return ''
-    from .bagio import _hash_from_msgdef  # bagio imports this module
+    from stereofas_ros.bag.io import _hash_from_msgdef
 
     try:
         return _hash_from_msgdef(msgtype, schema.data)

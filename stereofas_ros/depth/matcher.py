@@ -63,8 +63,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .calib_io import Projector, atomic_write_bytes, save_projector
-from .errors import CalibrationError, ConfigError, ImageFormatError
+from stereofas_ros.camera import Projector, save_projector
+from stereofas_ros.errors import CalibrationError, ConfigError, ImageFormatError
+from stereofas_ros.files import atomic_write_bytes
 
 PREFILTERS = ('normalize', 'none')
 _OVERSAMPLE = 2  # reference up-sampling factor along rows (cubic), for the sub-pixel warp

@@ -23,11 +23,10 @@ from typing import Any
 
 import yaml
 
-from .calib_io import atomic_write_bytes, atomic_write_text
-from .errors import SessionError
+from stereofas_ros.contract import CALIBRATION_DIR, DIR_MODE, FILE_MODE, SESSION_YAML
+from stereofas_ros.errors import SessionError
+from stereofas_ros.files import atomic_write_bytes, atomic_write_text, mkdir_private
 
-SESSION_YAML = 'session.yaml'
-CALIBRATION_DIR = 'calibration'
 SESSION_FORMAT = 1
 
 ID_MAX_LEN = 64
@@ -35,8 +34,6 @@ SHORT_TEXT_MAX_LEN = 256
 NOTES_MAX_LEN = 2000
 MAX_FOLDER_SUFFIX = 1000
 
-DIR_MODE = 0o700
-FILE_MODE = 0o600
 
 # ASCII only, starts with a letter or digit (so never '.', '..' or a hidden name), no '/'.
 _ID_RE = re.compile(r'[A-Za-z0-9][A-Za-z0-9._-]{0,63}', re.ASCII)
@@ -226,12 +223,6 @@ def session_folder_name(start_time: datetime, subject_id: str) -> str:
     return f'{stamp}_{subject_id}'
 
 
-def _mkdir_private(path: Path) -> None:
-    """``mkdir`` with mode 0700 regardless of the umask; raises FileExistsError."""
-    os.mkdir(path, DIR_MODE)
-    os.chmod(path, DIR_MODE)
-
-
 def create_session_dir(output_dir: str | os.PathLike[str], metadata: SessionMetadata,
                        start_time: datetime) -> Path:
     """Create and return a new, empty session folder (mode 0700) in ``output_dir``.
@@ -245,14 +236,14 @@ def create_session_dir(output_dir: str | os.PathLike[str], metadata: SessionMeta
     try:
         if not out.is_dir():
             out.parent.mkdir(parents=True, exist_ok=True)
-            _mkdir_private(out)
+            mkdir_private(out)
     except OSError as exc:
         raise SessionError(f'expected a writable output folder {out}, got: {exc}') from None
     for i in range(1, MAX_FOLDER_SUFFIX + 1):
         name = base if i == 1 else f'{base}_{i}'
         candidate = out / name
         try:
-            _mkdir_private(candidate)
+            mkdir_private(candidate)
         except FileExistsError:
             continue
         except OSError as exc:
@@ -361,7 +352,7 @@ def copy_calibration(files: Iterable[str | os.PathLike[str]],
     dest = Path(dest_dir) / CALIBRATION_DIR
     try:
         if not dest.is_dir():
-            _mkdir_private(dest)
+            mkdir_private(dest)
         else:
             os.chmod(dest, DIR_MODE)
     except FileExistsError:

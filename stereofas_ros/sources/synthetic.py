@@ -40,8 +40,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .calib_io import Rig
-from .errors import ConfigError
+from stereofas_ros.camera import Rig
+from stereofas_ros.errors import ConfigError
 
 PATTERN_DIR = Path(__file__).resolve().parents[1] / 'data' / 'patterns'
 FACE_HALF_W = 0.075  # m, half width of the head ellipse
@@ -662,7 +662,7 @@ class _BoardScene:
     """
 
     def __init__(self, cam: SyntheticCamera) -> None:
-        from .boards import board_pose_sequence, make_board
+        from stereofas_ros.calibration import board_pose_sequence, make_board
 
         c = cam.config
         self.cam = cam
@@ -679,7 +679,7 @@ class _BoardScene:
 
     def _view(self, model, T, wall_z: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Reflectance, Z (own frame) and board mask seen by one camera."""
-        from .boards import board_coordinates, render_board
+        from stereofas_ros.calibration import board_coordinates, render_board
 
         refl = render_board(self.board, model, T, background=BACKGROUND_NIR)
         x, y, valid = board_coordinates(model, T)

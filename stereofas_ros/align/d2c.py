@@ -41,8 +41,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .camera import CameraModel, DistortionModel, Extrinsics, distort_normalized
-from .errors import CalibrationError, ConfigError, ImageFormatError
+from stereofas_ros.camera import CameraModel, DistortionModel, Extrinsics, distort_normalized
+from stereofas_ros.errors import CalibrationError, ConfigError, ImageFormatError
 
 __all__ = [
     'CLOUD_DTYPE',

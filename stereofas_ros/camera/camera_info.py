@@ -1,0 +1,34 @@
+"""A CameraModel from anything shaped like sensor_msgs/CameraInfo: an rclpy message or a
+rosbags one (the one decoder of camera_info, for the nodes and the offline tools alike)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from stereofas_ros.camera.model import CameraModel, Distortion, Intrinsics
+
+
+def camera_model_from_info(msg: Any, name: str = 'camera') -> CameraModel:
+    """A validated CameraModel from anything shaped like sensor_msgs/CameraInfo (an rclpy or
+    a rosbags message: width, height, k, d, r, p, distortion_model).
+
+    An empty D means no distortion (an empty distortion_model then means plumb_bob); an
+    all-zero P means ``[K | 0]``. Raises :class:`CalibrationError` on a zero size, a K that is
+    zero, non-finite or not of the form [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], an unknown
+    distortion model or a D of the wrong length.
+    """
+    k = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    d = [float(x) for x in msg.d]
+    dist_model = msg.distortion_model if msg.distortion_model or d else 'plumb_bob'
+    p = np.asarray(msg.p, dtype=np.float64)
+    model = CameraModel(
+        intrinsics=Intrinsics.from_K(k, int(msg.width), int(msg.height)),
+        distortion=Distortion.create(dist_model, d),
+        name=name,
+        rectification=tuple(float(x) for x in msg.r),
+        projection=None if not np.any(p) else tuple(float(x) for x in p),
+    )
+    model.validate()
+    return model

@@ -3,6 +3,7 @@
 from stereofas_ros.camera.camera_info import camera_model_from_info
 from stereofas_ros.camera.extrinsics import (
     Extrinsics,
+    extrinsics_from_transform,
     matrix_from_quaternion,
     quaternion_from_matrix,
 )
@@ -44,8 +45,9 @@ __all__ = [
     'IDENTITY9', 'RIG_FILES', 'CameraModel', 'Distortion', 'DistortionModel', 'Extrinsics',
     'Intrinsics', 'Projector', 'Rig', 'camera_model_from_dict', 'camera_model_from_info',
     'camera_model_to_dict', 'camera_model_to_yaml', 'default_rig_dir', 'distort_normalized',
-    'extrinsics_from_dict', 'extrinsics_to_yaml', 'load_camera_model', 'load_extrinsics',
-    'load_projector', 'load_rig', 'load_yaml', 'matrix_from_quaternion', 'paper_order_to_opencv',
-    'quaternion_from_matrix', 'save_camera_model', 'save_extrinsics', 'save_projector',
-    'save_rig', 'share_dir', 'undistort_normalized',
+    'extrinsics_from_dict', 'extrinsics_from_transform', 'extrinsics_to_yaml',
+    'load_camera_model', 'load_extrinsics', 'load_projector', 'load_rig', 'load_yaml',
+    'matrix_from_quaternion', 'paper_order_to_opencv', 'quaternion_from_matrix',
+    'save_camera_model', 'save_extrinsics', 'save_projector', 'save_rig', 'share_dir',
+    'undistort_normalized'
 ]

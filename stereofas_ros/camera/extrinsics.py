@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -140,3 +141,18 @@ def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def extrinsics_from_transform(msg: Any) -> Extrinsics:
+    """A validated :class:`Extrinsics` from anything shaped like a TransformStamped (an rclpy
+    or a rosbags message): parent = header.frame_id, child = child_frame_id, metres.
+
+    The quaternion is normalised; raises :class:`CalibrationError` if it is zero or not finite.
+    """
+    r, tr = msg.transform.rotation, msg.transform.translation
+    q = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
+    norm = float(np.linalg.norm(q))
+    if not (math.isfinite(norm) and norm > 1e-12):
+        raise CalibrationError(f'expected a finite non-zero quaternion, got {q.tolist()}')
+    return Extrinsics.create(matrix_from_quaternion(q), [tr.x, tr.y, tr.z],
+                             parent=msg.header.frame_id, child=msg.child_frame_id)

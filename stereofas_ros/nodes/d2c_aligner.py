@@ -10,27 +10,25 @@ input stamp in the RGB optical frame.
 
 from __future__ import annotations
 
-import cv2
-import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 
-from stereofas_ros.align import (
-    POINT_FIELDS,
-    D2COptions,
-    DepthToColor,
-    align_frame,
-    pack_point_cloud,
-)
+from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
 from stereofas_ros.camera import Extrinsics, load_extrinsics
+from stereofas_ros.contract import (
+    DEPTH_ENCODING,
+    DEPTH_ENCODINGS,
+    IR_ENCODINGS,
+    RGB_ENCODINGS,
+    RGBI_ENCODING,
+)
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.pipeline import make_synchronizer
+from stereofas_ros.pipeline import AlignParams, AlignStage, image_array, make_synchronizer, rgb8
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     extrinsics_from_transform,
-    image_to_numpy,
     model_from_camera_info,
     numpy_to_image,
     point_cloud_to_msg,
@@ -38,6 +36,7 @@ from stereofas_ros.ros.conversions import (
 )
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
+from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 
 IMAGES = ('depth', 'ir', 'rgb')
 # Each frame is paired with the camera_info of the same capture (they share its stamp).
@@ -50,12 +49,7 @@ SPECS = [
           range=(1, 100)),
     Param('extrinsics.file', '', 'T_rgb_from_ir YAML; empty: the extrinsics/ir_to_rgb topic',
           read_only=True),
-    Param('fill_upsampling_holes', True, "RGB pixels inside a depth pixel's footprint take"
-          ' its value (only those no depth pixel hits directly)'),
-    Param('hole_fill_max_area', 0, 'fill holes of missing depth up to this many pixels'
-          ' (0: off)', range=(0, 100000)),
-    Param('ir_bits', 10, 'significant bits of a mono16 IR image (for the 8-bit IR channel of'
-          ' the RGBI image)', range=(8, 16)),
+    *stage_params(AlignParams),
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort'),
 ]
@@ -73,7 +67,7 @@ class D2CAligner(Node):
         self.sync = make_synchronizer(STREAMS, self.p['sync.queue_size'], self.p['sync.slop'])
         self.extrinsics: Extrinsics | None = None
         self._extrinsics_stamp = -1
-        self.aligner: DepthToColor | None = None
+        self.stage = AlignStage(self.params())
         self.published = 0
         self.rejected = 0
         if self.p['extrinsics.file']:
@@ -122,6 +116,10 @@ class D2CAligner(Node):
                 self.rejected += 1
                 self.get_logger().error(f'frame dropped: {exc}', throttle_duration_sec=2.0)
 
+    def params(self) -> AlignParams:
+        """The alignment parameters now in force."""
+        return stage_from_params(AlignParams, self.p)
+
     def _process(self, depth: Image, depth_info: CameraInfo, ir: Image, rgb: Image,
                  rgb_info: CameraInfo) -> None:
         if self.extrinsics is None:
@@ -129,42 +127,44 @@ class D2CAligner(Node):
                                  ' extrinsics.file), got none yet')
         ir_model = model_from_camera_info(depth_info, 'depth')
         rgb_model = model_from_camera_info(rgb_info, 'rgb')
-        options = D2COptions(bool(self.p['fill_upsampling_holes']),
-                             int(self.p['hole_fill_max_area']))
-        if self.aligner is None or not self.aligner.matches(ir_model, rgb_model,
-                                                            self.extrinsics, options):
-            self.aligner = DepthToColor(ir_model, rgb_model, self.extrinsics, options)
+        if self.stage.prepare(ir_model, rgb_model, self.extrinsics):
             self.get_logger().info('calibration changed: alignment rebuilt')
-        depth_img = image_to_numpy(depth, ('16UC1', 'mono16'))
-        ir_img = image_to_numpy(ir, ('mono8', 'mono16'))
-        rgb_img = _rgb8(image_to_numpy(rgb, ('rgb8', 'bgr8')), rgb.encoding)
-        out = align_frame(self.aligner, depth_img, ir_img, rgb_img, int(self.p['ir_bits']))
+        rgb_img = rgb8(image_array(rgb, RGB_ENCODINGS, 'rgb/image_raw'), rgb.encoding)
+        out = self.stage.run(image_array(depth, DEPTH_ENCODINGS, 'depth/image_raw'),
+                             image_array(ir, IR_ENCODINGS, 'ir/image_raw'), rgb_img,
+                             ir_model, rgb_model, self.extrinsics)
         stamp, frame = rgb.header.stamp, rgb.header.frame_id
-        self.pub['depth'].publish(numpy_to_image(out.depth_mm, '16UC1', stamp=stamp,
+        self.pub['depth'].publish(numpy_to_image(out.depth_mm, DEPTH_ENCODING, stamp=stamp,
                                                  frame_id=frame))
         self.pub['ir'].publish(numpy_to_image(out.ir, ir.encoding, stamp=stamp, frame_id=frame))
-        self.pub['rgbi'].publish(numpy_to_image(out.rgbi, '8UC4', stamp=stamp, frame_id=frame))
+        self.pub['rgbi'].publish(numpy_to_image(out.rgbi, RGBI_ENCODING, stamp=stamp,
+                                                frame_id=frame))
         self.pub_info.publish(camera_info_from_model(rgb_model, stamp=stamp, frame_id=frame))
         if self.pub_points.get_subscription_count() > 0:
-            cloud = pack_point_cloud(self.aligner.point_cloud(out.alignment), rgb_img, out.ir)
+            assert self.stage.aligner is not None
+            cloud = pack_point_cloud(self.stage.aligner.point_cloud(out.alignment), rgb_img,
+                                     out.ir)
             self.pub_points.publish(point_cloud_to_msg(cloud, POINT_FIELDS, stamp=stamp,
                                                        frame_id=frame))
         self.published += 1
 
     def _on_set_parameters(self, params):
         result = check_update(SPEC_BY_NAME, params)
-        if result.successful:
-            self.p.update({p.name: p.value for p in params if p.name in SPEC_BY_NAME})
+        if not result.successful:
+            return result
+        new = {**self.p, **{p.name: p.value for p in params if p.name in SPEC_BY_NAME}}
+        try:
+            stage = AlignStage(stage_from_params(AlignParams, new))
+        except StereofasError as exc:
+            result.successful, result.reason = False, str(exc)
+            return result
+        self.p, self.stage = new, stage
         return result
 
     @property
     def dropped(self) -> dict[str, int]:
         """Frames that found no partner within the slop, per stream."""
         return self.sync.dropped
-
-
-def _rgb8(img: np.ndarray, encoding: str) -> np.ndarray:
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if encoding == 'bgr8' else img
 
 
 def main(args: list[str] | None = None) -> int:

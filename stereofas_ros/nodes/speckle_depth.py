@@ -17,35 +17,19 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
 from stereofas_ros.camera import Projector, default_rig_dir, load_projector
-from stereofas_ros.depth import BinocularDepth, MatcherConfig, SpeckleDepth, load_reference_png
+from stereofas_ros.contract import DEPTH_ENCODING, SPECKLE_ENCODINGS
+from stereofas_ros.depth import MatcherConfig, load_reference_png
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.pipeline import make_synchronizer
-from stereofas_ros.ros.conversions import (
-    image_to_numpy,
-    model_from_camera_info,
-    numpy_to_image,
-    stamp_to_ns,
-)
+from stereofas_ros.pipeline import DepthStage, image_array, make_synchronizer
+from stereofas_ros.ros.conversions import model_from_camera_info, numpy_to_image, stamp_to_ns
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
+from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 
-IR_ENCODINGS = ('mono8', 'mono16', '8UC1', '16UC1')
-_DEFAULT = MatcherConfig()
-
-
-def _matcher_check(name: str):
-    def check(value) -> str | None:
-        try:
-            replace(_DEFAULT, **{name: value}).validate()
-        except StereofasError as exc:
-            return str(exc)
-        return None
-    return check
-
-
-MATCHER = ('block_size', 'min_disparity', 'num_disparities', 'uniqueness_ratio',
-           'texture_threshold', 'speckle_window', 'speckle_range', 'lr_check', 'max_residual',
-           'min_depth_m', 'max_depth_m', 'threads')
+# The matcher's parameters (pipeline.params): declared there, mapped here. 'prefilter' and
+# 'subpixel' are not node parameters (the live matcher always normalises and refines).
+NOT_NODE_PARAMS = ('prefilter', 'subpixel')
+MATCHER_SPECS = stage_params(MatcherConfig, exclude=NOT_NODE_PARAMS)
 SPECS = [
     Param('mode', 'monocular', 'monocular (speckle vs reference) or binocular (left/right)',
           read_only=True, choices=('monocular', 'binocular')),
@@ -60,8 +44,7 @@ SPECS = [
     Param('opencv_threads', 1, 'OpenCV threads of this process (0: OpenCV default). The'
           ' matcher makes many short calls that threads do not shorten, so 1 saves CPU',
           read_only=True, range=(0, 64)),
-    *[Param(n, getattr(_DEFAULT, n), f'matcher: {n} (see MatcherConfig)',
-            check=_matcher_check(n)) for n in MATCHER],
+    *MATCHER_SPECS,
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort', depth=2),
 ]
@@ -83,8 +66,7 @@ class SpeckleDepthNode(Node):
         self.mono = self.p['mode'] == 'monocular'
         self.projector: Projector | None = None
         self.reference = None
-        self.matcher: SpeckleDepth | BinocularDepth | None = None
-        self._fx: float | None = None
+        self.stage: DepthStage | None = None
         self.published = 0
         self.rejected = 0
         self._load_reference()
@@ -131,23 +113,21 @@ class SpeckleDepthNode(Node):
             self.get_logger().error(msg)
             return msg
         self.projector, self.reference = proj, ref
-        self.matcher = None  # rebuilt on the next frame
+        self.stage = None  # rebuilt on the next frame
         return f'reference loaded: {proj.reference or "binocular"}, baseline' \
                f' {proj.baseline_m} m, z0 {proj.z0_m} m'
 
-    def _config(self) -> MatcherConfig:
-        return replace(_DEFAULT, **{n: self.p[n] for n in MATCHER})
+    def config(self) -> MatcherConfig:
+        """The matcher parameters now in force."""
+        return stage_from_params(MatcherConfig, self.p, exclude=NOT_NODE_PARAMS)
 
-    def _build(self, fx: float) -> None:
+    def _build(self) -> DepthStage:
         if self.projector is None:
             raise StereofasError('expected a projector calibration and reference, got none'
                                  ' (see the log at start-up; call depth/reload_reference)')
-        if self.mono:
-            self.matcher = SpeckleDepth(fx, self.projector, self.reference, self._config())
-        else:
-            self.matcher = BinocularDepth(fx, self.projector.baseline_m, self.p['doffs'],
-                                          replace(self._config(), min_disparity=0))
-        self._fx = fx
+        self.stage = DepthStage(self.projector, self.reference, self.config(),
+                                float(self.p['doffs']))
+        return self.stage
 
     # -- callbacks ------------------------------------------------------------------------
 
@@ -162,25 +142,14 @@ class SpeckleDepthNode(Node):
 
     def _process(self, items: dict) -> None:
         info: CameraInfo = items['info']
-        model = model_from_camera_info(info, 'ir')
-        if self.matcher is None or self._fx != model.intrinsics.fx:
-            self._build(model.intrinsics.fx)
-        if self.mono:
-            img = image_to_numpy(items['img'], IR_ENCODINGS)
-            if img.shape != self.reference.shape:
-                raise StereofasError(
-                    f'expected speckle frames of the reference size {self.reference.shape[1]}x'
-                    f'{self.reference.shape[0]}, got {img.shape[1]}x{img.shape[0]}')
-            result = self.matcher.compute(img)
-            header = items['img'].header
-        else:
-            result = self.matcher.compute(image_to_numpy(items['left'], IR_ENCODINGS),
-                                          image_to_numpy(items['right'], IR_ENCODINGS))
-            header = items['left'].header
-        if (model.width, model.height) != (result.depth_mm.shape[1], result.depth_mm.shape[0]):
-            raise StereofasError(f'expected camera_info of the image size, got'
-                                 f' {model.width}x{model.height}')
-        self.pub.publish(numpy_to_image(result.depth_mm, '16UC1', stamp=header.stamp,
+        stage = self.stage or self._build()
+        first = items['img'] if self.mono else items['left']
+        right = None if self.mono else image_array(items['right'], SPECKLE_ENCODINGS,
+                                                   'right/image_raw')
+        result = stage.run(model_from_camera_info(info, 'ir'),
+                           image_array(first, SPECKLE_ENCODINGS, 'image_raw'), right)
+        header = first.header
+        self.pub.publish(numpy_to_image(result.depth_mm, DEPTH_ENCODING, stamp=header.stamp,
                                         frame_id=header.frame_id))
         info.header = header
         self.pub_info.publish(info)
@@ -198,7 +167,7 @@ class SpeckleDepthNode(Node):
             return result
         new = {**self.p, **{p.name: p.value for p in params if p.name in SPEC_BY_NAME}}
         try:
-            replace(_DEFAULT, **{n: new[n] for n in MATCHER}).validate()
+            stage_from_params(MatcherConfig, new, exclude=NOT_NODE_PARAMS)
         except StereofasError as exc:
             result.successful, result.reason = False, str(exc)
             return result
@@ -210,7 +179,7 @@ class SpeckleDepthNode(Node):
                 self.p = old
                 result.successful, result.reason = False, msg
                 return result
-        self.matcher = None
+        self.stage = None
         return result
 
 

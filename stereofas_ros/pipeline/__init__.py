@@ -1,5 +1,21 @@
-"""The per-frame pipeline: frame sets, the depth and alignment stages, synchronisers."""
+"""The per-frame pipeline: the depth and alignment stages with their parameters, the image
+decoder, synchronisers. Live nodes and offline tools run frames through these alone."""
 
+from stereofas_ros.pipeline.images import (
+    ENCODINGS,
+    PixelFormat,
+    image_array,
+    image_shape,
+    pixel_format,
+    rgb8,
+)
+from stereofas_ros.pipeline.params import (
+    DESCRIPTIONS,
+    AlignParams,
+    PipelineParams,
+    from_mapping,
+)
+from stereofas_ros.pipeline.stages import AlignStage, DepthStage, check_model_size
 from stereofas_ros.pipeline.sync import (
     ApproximateSynchronizer,
     ExactSynchronizer,
@@ -8,8 +24,21 @@ from stereofas_ros.pipeline.sync import (
 )
 
 __all__ = [
+    'DESCRIPTIONS',
+    'ENCODINGS',
+    'AlignParams',
+    'AlignStage',
     'ApproximateSynchronizer',
+    'DepthStage',
     'ExactSynchronizer',
+    'PipelineParams',
+    'PixelFormat',
     'SyncedSet',
+    'check_model_size',
+    'from_mapping',
+    'image_array',
+    'image_shape',
     'make_synchronizer',
+    'pixel_format',
+    'rgb8',
 ]

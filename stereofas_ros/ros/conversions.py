@@ -9,11 +9,9 @@ TransformStamped <-> :class:`Extrinsics` are validated on the way in.
 from __future__ import annotations
 
 import array
-import math
 import operator
 import sys
 from collections.abc import Collection
-from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -24,54 +22,22 @@ from stereofas_ros.camera import (
     CameraModel,
     Extrinsics,
     camera_model_from_info,
+    extrinsics_from_transform,
     matrix_from_quaternion,
     quaternion_from_matrix,
 )
-from stereofas_ros.errors import CalibrationError, ImageFormatError
+from stereofas_ros.errors import ImageFormatError
+from stereofas_ros.pipeline import ENCODINGS, PixelFormat, image_array, image_shape, pixel_format
+
+__all__ = [
+    'ENCODINGS', 'HOST_IS_BIGENDIAN', 'NS_PER_S', 'PixelFormat', 'camera_info_from_model',
+    'extrinsics_from_transform', 'image_to_numpy', 'matrix_from_quaternion',
+    'model_from_camera_info', 'ns_to_stamp',
+    'numpy_to_image', 'point_cloud_to_msg', 'stamp_to_ns', 'transform_from_extrinsics',
+]
 
 NS_PER_S = 1_000_000_000
 HOST_IS_BIGENDIAN = sys.byteorder == 'big'
-
-
-class PixelFormat(NamedTuple):
-    """Storage of one encoding: element dtype (native order) and channels per pixel."""
-
-    dtype: np.dtype
-    channels: int
-
-    @property
-    def bytes_per_pixel(self) -> int:
-        return self.dtype.itemsize * self.channels
-
-
-_U8, _U16, _F32 = np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32)
-
-#: Supported ``sensor_msgs/Image`` encodings (REP 118 / sensor_msgs image_encodings names).
-ENCODINGS: dict[str, PixelFormat] = {
-    'rgb8': PixelFormat(_U8, 3),
-    'bgr8': PixelFormat(_U8, 3),
-    'rgba8': PixelFormat(_U8, 4),
-    'bgra8': PixelFormat(_U8, 4),
-    '8UC4': PixelFormat(_U8, 4),
-    'mono8': PixelFormat(_U8, 1),
-    '8UC1': PixelFormat(_U8, 1),
-    'mono16': PixelFormat(_U16, 1),
-    '16UC1': PixelFormat(_U16, 1),
-    '32FC1': PixelFormat(_F32, 1),
-}
-
-
-def _pixel_format(encoding: str) -> PixelFormat:
-    try:
-        return ENCODINGS[encoding]
-    except KeyError:
-        raise ImageFormatError(
-            f'expected an encoding in {sorted(ENCODINGS)}, got {encoding!r}'
-        ) from None
-
-
-def _shape(fmt: PixelFormat, height: int, width: int) -> tuple[int, ...]:
-    return (height, width) if fmt.channels == 1 else (height, width, fmt.channels)
 
 
 # ----------------------------------------------------------------------------------- stamps
@@ -101,44 +67,8 @@ def _to_stamp(stamp: Time | int | None) -> Time:
 # ----------------------------------------------------------------------------------- images
 
 def image_to_numpy(msg: Image, expected_encodings: Collection[str] | None = None) -> np.ndarray:
-    """A view of an Image's pixels, without copying.
-
-    Returns (H, W) for one-channel encodings and (H, W, C) otherwise, with the encoding's
-    dtype: uint8 (rgb8, bgr8, rgba8, bgra8, 8UC4, mono8, 8UC1), uint16 (mono16, 16UC1), float32
-    (32FC1). Channel order is the encoding's (no conversion). Row padding (step > W * bytes per
-    pixel) is skipped with strides. The view shares ``msg.data`` (writeable when that is an
-    ``array.array``, read-only for ``bytes``); only when the message's byte order differs from
-    the host's is a byte-swapped native copy returned. Raises :class:`ImageFormatError`.
-    """
-    if expected_encodings is not None and msg.encoding not in expected_encodings:
-        raise ImageFormatError(
-            f'expected an encoding in {sorted(expected_encodings)}, got {msg.encoding!r}'
-        )
-    fmt = _pixel_format(msg.encoding)
-    height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    if height <= 0 or width <= 0:
-        raise ImageFormatError(f'expected a positive image size, got {width}x{height}')
-    row_bytes = width * fmt.bytes_per_pixel
-    if step < row_bytes:
-        raise ImageFormatError(
-            f'expected step >= {row_bytes} ({width} px * {fmt.bytes_per_pixel} B) for'
-            f' {msg.encoding}, got {step}'
-        )
-    raw = np.frombuffer(msg.data, dtype=np.uint8)
-    if raw.size != step * height:
-        raise ImageFormatError(
-            f'expected {step * height} bytes of data (step {step} * height {height}), got'
-            f' {raw.size}'
-        )
-    order = '>' if msg.is_bigendian else '<'
-    dtype = fmt.dtype.newbyteorder(order)
-    rows = raw.reshape(height, step)
-    if step != row_bytes:
-        rows = rows[:, :row_bytes]
-    img = rows.view(dtype).reshape(_shape(fmt, height, width))
-    if dtype.isnative:
-        return img
-    return img.astype(fmt.dtype)
+    """A view of an Image's pixels, without copying (see ``pipeline.image_array``)."""
+    return image_array(msg, expected_encodings)
 
 
 def numpy_to_image(
@@ -152,12 +82,12 @@ def numpy_to_image(
     integer nanoseconds (None: zero). Raises :class:`ImageFormatError` on a dtype or shape that
     does not fit the encoding.
     """
-    fmt = _pixel_format(encoding)
+    fmt = pixel_format(encoding)
     arr = np.asarray(arr)
     if arr.dtype.newbyteorder('=') != fmt.dtype:
         raise ImageFormatError(f'expected dtype {fmt.dtype} for {encoding}, got {arr.dtype}')
     want = 'H, W' if fmt.channels == 1 else f'H, W, {fmt.channels}'
-    if arr.ndim < 2 or arr.shape != _shape(fmt, *arr.shape[:2]):
+    if arr.ndim < 2 or arr.shape != image_shape(fmt, *arr.shape[:2]):
         raise ImageFormatError(f'expected shape ({want}) for {encoding}, got {arr.shape}')
     height, width = arr.shape[:2]
     if height == 0 or width == 0:
@@ -216,20 +146,6 @@ def transform_from_extrinsics(
     rot = msg.transform.rotation
     rot.x, rot.y, rot.z, rot.w = (float(v) for v in quaternion_from_matrix(ext.R))
     return msg
-
-
-def extrinsics_from_transform(msg: TransformStamped) -> Extrinsics:
-    """A validated :class:`Extrinsics` (parent = header.frame_id, child = child_frame_id).
-
-    The quaternion is normalised; raises :class:`CalibrationError` if it is zero or not finite.
-    """
-    r, tr = msg.transform.rotation, msg.transform.translation
-    q = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
-    norm = float(np.linalg.norm(q))
-    if not (math.isfinite(norm) and norm > 1e-12):
-        raise CalibrationError(f'expected a finite non-zero quaternion, got {q.tolist()}')
-    return Extrinsics.create(matrix_from_quaternion(q), [tr.x, tr.y, tr.z],
-                             parent=msg.header.frame_id, child=msg.child_frame_id)
 
 
 # ------------------------------------------------------------------------------ point cloud

@@ -1,0 +1,105 @@
+"""The per-frame stages, the only depth and D2C per-frame code: the speckle_depth and
+d2c_aligner nodes, ``stereofas process`` and the one-process acquisition all call these.
+
+Each stage keeps what is costly to build (the matcher and its prepared reference, the D2C
+index maps) and rebuilds it only when the calibration of a frame changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from stereofas_ros.align import AlignedFrame, DepthToColor, align_frame
+from stereofas_ros.camera import CameraModel, Extrinsics, Projector
+from stereofas_ros.depth import BinocularDepth, DepthResult, MatcherConfig, SpeckleDepth
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline.params import AlignParams
+
+
+def check_model_size(model: CameraModel, image: np.ndarray, what: str) -> None:
+    """StereofasError unless the camera model is of the image's size."""
+    if (model.width, model.height) != (image.shape[1], image.shape[0]):
+        raise StereofasError(f'expected the {what} camera_info of the image size'
+                             f' {image.shape[1]}x{image.shape[0]}, got'
+                             f' {model.width}x{model.height}')
+
+
+class DepthStage:
+    """Speckle frame -> depth (16UC1 mm in the IR frame).
+
+    Monocular (``reference`` given): the speckle image against the reference recorded at z0,
+    z = z0 / (1 + z0 d / (f b)). Binocular (``reference`` None): a rectified left/right IR
+    pair, z = f B / (d + doffs), B = ``projector.baseline_m``.
+    """
+
+    def __init__(self, projector: Projector, reference: np.ndarray | None,
+                 config: MatcherConfig | None = None, doffs: float = 0.0) -> None:
+        self.projector = projector
+        self.reference = reference
+        self.config = config or MatcherConfig()
+        self.config.validate()
+        self.doffs = doffs
+        self.matcher: SpeckleDepth | BinocularDepth | None = None
+
+    @property
+    def monocular(self) -> bool:
+        return self.reference is not None
+
+    def _matcher_for(self, fx: float) -> SpeckleDepth | BinocularDepth:
+        if self.matcher is None or self.matcher.fx != fx:
+            if self.reference is not None:
+                self.matcher = SpeckleDepth(fx, self.projector, self.reference, self.config)
+            else:
+                self.matcher = BinocularDepth(fx, self.projector.baseline_m, self.doffs,
+                                              replace(self.config, min_disparity=0))
+        return self.matcher
+
+    def run(self, model: CameraModel, image: np.ndarray,
+            right: np.ndarray | None = None) -> DepthResult:
+        """Depth of one frame: ``image`` the speckle (monocular) or left (binocular) image,
+        (H, W) uint8 / uint16, of the IR camera ``model``; ``right`` the right image."""
+        matcher = self._matcher_for(model.intrinsics.fx)
+        if isinstance(matcher, SpeckleDepth):
+            ref = matcher.shape
+            if image.shape != ref:
+                raise StereofasError(f'expected speckle frames of the reference size'
+                                     f' {ref[1]}x{ref[0]}, got {image.shape[1]}x'
+                                     f'{image.shape[0]}')
+            result = matcher.compute(image)
+        else:
+            if right is None:
+                raise StereofasError('expected a right image in binocular mode, got none')
+            result = matcher.compute(image, right)
+        check_model_size(model, result.depth_mm, 'depth')
+        return result
+
+
+class AlignStage:
+    """Depth (IR frame) + IR + RGB -> aligned depth, IR and RGBI in the RGB frame."""
+
+    def __init__(self, params: AlignParams | None = None) -> None:
+        self.params = params or AlignParams()
+        self.params.validate()
+        self.aligner: DepthToColor | None = None
+
+    def run(self, depth_mm: np.ndarray, ir: np.ndarray, rgb: np.ndarray, ir_model: CameraModel,
+            rgb_model: CameraModel, T_rgb_from_ir: Extrinsics) -> AlignedFrame:
+        """One frame: depth_mm (H, W) uint16 and ir (H, W) uint8 / uint16 of ``ir_model``,
+        rgb (Hc, Wc, 3) uint8 RGB of ``rgb_model``."""
+        check_model_size(ir_model, depth_mm, 'depth')
+        check_model_size(rgb_model, rgb, 'rgb')
+        self.prepare(ir_model, rgb_model, T_rgb_from_ir)
+        assert self.aligner is not None
+        return align_frame(self.aligner, depth_mm, ir, rgb, self.params.ir_bits)
+
+    def prepare(self, ir_model: CameraModel, rgb_model: CameraModel,
+                T_rgb_from_ir: Extrinsics) -> bool:
+        """Build the aligner for this calibration; True when it was (re)built."""
+        options = self.params.d2c_options()
+        if self.aligner is not None and self.aligner.matches(ir_model, rgb_model,
+                                                             T_rgb_from_ir, options):
+            return False
+        self.aligner = DepthToColor(ir_model, rgb_model, T_rgb_from_ir, options)
+        return True

@@ -9,7 +9,6 @@ session at launch. Each session folder (0700) holds ``bag/`` (metadata.yaml + MC
 from __future__ import annotations
 
 import importlib
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -20,27 +19,13 @@ from std_srvs.srv import Trigger
 from stereofas_ros.bag import BagWriter, SequenceTracker
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
-from stereofas_ros.contract import SESSION_KEY
+from stereofas_ros.contract import RECORDED_TOPICS
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.pipeline_watch import PipelineWatch
 from stereofas_ros.ros.runner import run_node
-from stereofas_ros.session import (
-    AttackType,
-    SessionMetadata,
-    copy_calibration,
-    create_session_dir,
-    write_session_yaml,
-)
+from stereofas_ros.session import AttackType, SessionMetadata, SessionWriter
 
-# The topics of the DESIGN.md contract that 'auto' records, relative to the camera namespace.
-# aligned/points is left out (6 MB a frame, and derivable from aligned depth + RGB + the
-# calibration); name it in `topics` to record it.
-STEREOFAS_TOPICS = (
-    'rgb/image_raw', 'rgb/camera_info', 'ir/image_raw', 'ir/camera_info',
-    'speckle/image_raw', 'speckle/camera_info', 'depth/image_raw', 'depth/camera_info',
-    'aligned/depth/image_raw', 'aligned/ir/image_raw', 'aligned/rgbi/image_raw',
-    'aligned/camera_info', 'extrinsics/ir_to_rgb',
-)
 METADATA = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'distance_m', 'operator',
             'notes')
 
@@ -77,6 +62,11 @@ SPECS = [
     Param('calibration.rig_dir', '', 'rig folder whose files are copied into the session;'
           ' empty: the shipped default'),
     Param('calibration.files', [''], 'more calibration files to copy (e.g. camera_info YAMLs)'),
+    Param('pipeline.depth_node', 'speckle_depth', 'the depth node whose stage parameters'
+          ' session.yaml records (relative to this namespace, or absolute; empty: none)',
+          read_only=True),
+    Param('pipeline.align_node', 'd2c_aligner', 'the alignment node whose stage parameters'
+          ' session.yaml records (empty: none)', read_only=True),
     *qos_params('qos', 'best_effort', depth=10),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
@@ -88,17 +78,14 @@ def _msg_class(type_name: str):
 
 
 class _Session:
-    """One recording: folder, bag writer, drop tracking."""
+    """One recording: its SessionWriter (folder, bag, session.yaml) and drop tracking."""
 
-    def __init__(self, folder: Path, metadata: SessionMetadata, started: datetime) -> None:
-        self.folder = folder
-        self.metadata = metadata
-        self.started = started
-        self.bag = BagWriter(folder / 'bag')
-        self.bag.set_custom_data(SESSION_KEY, metadata.to_yaml())
+    def __init__(self, writer: SessionWriter, bag: BagWriter) -> None:
+        self.writer = writer
+        self.folder = writer.folder
+        self.bag = bag
         self.seq = SequenceTracker()
         self.subscriptions: dict[str, Any] = {}
-        self.calibration: list[Path] = []
 
 
 class SessionRecorder(Node):
@@ -113,6 +100,8 @@ class SessionRecorder(Node):
         self.last_summary = ''
         self.create_service(Trigger, 'recorder/start', self._on_start)
         self.create_service(Trigger, 'recorder/stop', self._on_stop)
+        self.pipeline = PipelineWatch(self, {'depth': self.p['pipeline.depth_node'],
+                                             'align': self.p['pipeline.align_node']})
         self.discovery = self.create_timer(1.0, self._discover)
         if self.p['autostart']:
             ok, msg = self.start()
@@ -126,18 +115,21 @@ class SessionRecorder(Node):
     def start(self) -> tuple[bool, str]:
         if self.session is not None:
             return False, f'already recording into {self.session.folder}'
+        writer = None
         try:
-            meta = self.metadata()
-            started = datetime.now(timezone.utc)
-            folder = create_session_dir(self.p['output_dir'], meta, started)
-            self.session = _Session(folder, meta, started)
-            self.session.calibration = copy_calibration(self._calibration_files(), folder)
+            writer = SessionWriter.new_session(self.p['output_dir'], self.metadata())
+            writer.copy_calibration(self._calibration_files())
+            self._record_pipeline(writer)
             # Written now too, so that a crash still leaves the metadata beside the bag.
-            write_session_yaml(folder, meta, self._session_extra(self.session, stopped=None))
+            writer.write_yaml()
+            bag = writer.open_bag()
         except (StereofasError, OSError) as exc:
+            if writer is not None:
+                writer.abort()  # nothing half open: no folder, no bag
             return False, f'cannot start a session: {exc}'
+        self.session = _Session(writer, bag)
         self._discover()
-        return True, f'recording into {folder}'
+        return True, f'recording into {writer.folder}'
 
     def stop(self) -> tuple[bool, str]:
         s = self.session
@@ -154,8 +146,8 @@ class SessionRecorder(Node):
                           'dropped': drops.get(t, {}).get('dropped', 0),
                           'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns}
                       for t in s.bag.topics}
-            write_session_yaml(s.folder, s.metadata, self._session_extra(
-                s, stopped=datetime.now(timezone.utc), topics=topics))
+            self._record_pipeline(s.writer)
+            s.writer.finish(topics)
         except (StereofasError, OSError) as exc:
             return False, f'session {s.folder} stopped with an error: {exc}'
         lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
@@ -165,11 +157,17 @@ class SessionRecorder(Node):
             '\n'.join(lines))
         return True, self.last_summary
 
-    @staticmethod
-    def _session_extra(s: _Session, stopped: datetime | None,
-                       topics: dict | None = None) -> dict[str, Any]:
-        return {'started': s.started, 'stopped': stopped, 'bag': 'bag', 'topics': topics or {},
-                'calibration': [str(p.relative_to(s.folder)) for p in s.calibration]}
+    def _record_pipeline(self, writer: SessionWriter) -> bool:
+        """Put the pipeline nodes' stage parameters (as far as known) into the session;
+        True when that changed what the session holds."""
+        known = self.pipeline.params()
+        before = writer.sections.get('pipeline')
+        names = ', '.join(self.pipeline.names[s] for s in sorted(known)) or 'none'
+        section = dict(known)
+        if self.pipeline.changes:
+            section['changes'] = list(self.pipeline.changes)
+        writer.set_pipeline(section, f'the live nodes ({names})')
+        return writer.sections['pipeline'] != before
 
     def _calibration_files(self) -> list[Path]:
         """The rig's files, the reference PNG its projector YAML names, and any extras."""
@@ -186,14 +184,22 @@ class SessionRecorder(Node):
     def _wanted(self) -> list[str]:
         topics = [t for t in self.p['topics'] if t]
         if topics == ['auto']:
-            topics = list(STEREOFAS_TOPICS)
+            topics = list(RECORDED_TOPICS)
         return [self.resolve_topic_name(t) for t in topics]
 
     def _discover(self) -> None:
-        """Subscribe to every wanted topic that now exists (keeps up with late publishers)."""
+        """Subscribe to every wanted topic that now exists (keeps up with late publishers),
+        and read the pipeline nodes' parameters once they run."""
+        self.pipeline.poll()
         s = self.session
         if s is None:
             return
+        if self._record_pipeline(s.writer):
+            try:
+                s.writer.write_yaml()
+            except (StereofasError, OSError) as exc:
+                self.get_logger().error(f'session.yaml not updated: {exc}',
+                                        throttle_duration_sec=10.0)
         graph = dict(self.get_topic_names_and_types())
         for topic in self._wanted():
             if topic in s.subscriptions or topic not in graph:

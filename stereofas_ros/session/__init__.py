@@ -1,22 +1,33 @@
-"""Sessions: metadata, the session folder and its session.yaml."""
+"""Sessions: metadata, the session folder and its session.yaml, the calibration copy, and
+the SessionWriter that owns them."""
 
+from stereofas_ros.session.calibration_copy import (
+    copy_calibration,
+)
+from stereofas_ros.session.folder import (
+    MAX_FOLDER_SUFFIX,
+    create_session_dir,
+    session_folder_name,
+)
 from stereofas_ros.session.metadata import (
     ID_MAX_LEN,
-    MAX_FOLDER_SUFFIX,
     NOTES_MAX_LEN,
-    SESSION_FORMAT,
     SHORT_TEXT_MAX_LEN,
     AttackType,
     SessionMetadata,
-    copy_calibration,
-    create_session_dir,
     load_metadata,
-    read_session_yaml,
-    session_folder_name,
-    session_to_dict,
     validate_id,
     validate_text,
+)
+from stereofas_ros.session.session_file import (
+    SESSION_FORMAT,
+    read_session_yaml,
+    session_to_dict,
     write_session_yaml,
+)
+from stereofas_ros.session.writer import (
+    SessionWriter,
+    pipeline_section,
 )
 
 __all__ = [
@@ -27,9 +38,11 @@ __all__ = [
     'SESSION_FORMAT',
     'SHORT_TEXT_MAX_LEN',
     'SessionMetadata',
+    'SessionWriter',
     'copy_calibration',
     'create_session_dir',
     'load_metadata',
+    'pipeline_section',
     'read_session_yaml',
     'session_folder_name',
     'session_to_dict',

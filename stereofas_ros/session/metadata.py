@@ -1,10 +1,8 @@
-"""Recording sessions: metadata, the session folder, ``session.yaml`` and the calibration copy.
+"""Session metadata: who was recorded under which condition (subject, attack type, PAI,
+lighting, distance, operator, notes), validated.
 
-A session is one subject recorded under one condition (attack type, PAI, lighting, distance).
-Its folder is ``<output_dir>/<YYYYmmddTHHMMSSZ>_<subject_id>`` (UTC, so folders sort by start
-time), never reused, created with mode 0700; the files in it are 0600: they hold biometric
-data. ``subject_id`` and ``pai_id`` become path components, so they are restricted to a
-whitelist that cannot name another folder.
+``subject_id`` and ``pai_id`` become path components, so they are restricted to a whitelist
+that cannot name another folder.
 """
 
 from __future__ import annotations
@@ -14,25 +12,19 @@ import numbers
 import os
 import re
 import unicodedata
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, fields
-from datetime import date, datetime, timezone
 from enum import Enum
-from pathlib import Path, PurePath
+from pathlib import Path
 from typing import Any
 
 import yaml
 
-from stereofas_ros.contract import CALIBRATION_DIR, DIR_MODE, FILE_MODE, SESSION_YAML
 from stereofas_ros.errors import SessionError
-from stereofas_ros.files import atomic_write_bytes, atomic_write_text, mkdir_private
-
-SESSION_FORMAT = 1
 
 ID_MAX_LEN = 64
 SHORT_TEXT_MAX_LEN = 256
 NOTES_MAX_LEN = 2000
-MAX_FOLDER_SUFFIX = 1000
 
 
 # ASCII only, starts with a letter or digit (so never '.', '..' or a hidden name), no '/'.
@@ -206,184 +198,3 @@ def load_metadata(path: str | os.PathLike[str]) -> SessionMetadata:
         return SessionMetadata.from_dict(data)
     except SessionError as exc:
         raise SessionError(f'{p}: {exc}') from None
-
-
-# ------------------------------------------------------------------------ session folder
-
-def session_folder_name(start_time: datetime, subject_id: str) -> str:
-    """``20261212T052012Z_subject-01``: UTC start time, then the subject.
-
-    ``start_time`` must be timezone-aware (a naive time is ambiguous).
-    """
-    if not isinstance(start_time, datetime) or start_time.tzinfo is None \
-            or start_time.utcoffset() is None:
-        raise SessionError(f'expected a timezone-aware datetime, got {start_time!r}')
-    validate_id(subject_id, 'subject_id')
-    stamp = start_time.astimezone(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
-    return f'{stamp}_{subject_id}'
-
-
-def create_session_dir(output_dir: str | os.PathLike[str], metadata: SessionMetadata,
-                       start_time: datetime) -> Path:
-    """Create and return a new, empty session folder (mode 0700) in ``output_dir``.
-
-    ``output_dir`` is created (0700) if missing. An existing folder is never reused: the name
-    gets ``_2``, ``_3`` ... appended instead.
-    """
-    metadata.validate()
-    base = session_folder_name(start_time, metadata.subject_id)
-    out = Path(output_dir)
-    try:
-        if not out.is_dir():
-            out.parent.mkdir(parents=True, exist_ok=True)
-            mkdir_private(out)
-    except OSError as exc:
-        raise SessionError(f'expected a writable output folder {out}, got: {exc}') from None
-    for i in range(1, MAX_FOLDER_SUFFIX + 1):
-        name = base if i == 1 else f'{base}_{i}'
-        candidate = out / name
-        try:
-            mkdir_private(candidate)
-        except FileExistsError:
-            continue
-        except OSError as exc:
-            raise SessionError(f'expected to create {candidate}, got: {exc}') from None
-        if candidate.resolve().parent != out.resolve():  # pragma: no cover - symlink race
-            raise SessionError(f'expected a session folder inside {out}, got {candidate}')
-        return candidate
-    raise SessionError(
-        f'expected a free session folder name for {base} in {out}, got {MAX_FOLDER_SUFFIX} taken'
-    )
-
-
-# ------------------------------------------------------------------------- session.yaml
-
-def _plain(value: Any, where: str) -> Any:
-    """``value`` as plain YAML data (str, int, float, bool, None, list, dict)."""
-    if value is None or isinstance(value, (str, bool)):
-        return value
-    if isinstance(value, Enum):
-        return _plain(value.value, where)
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if isinstance(value, numbers.Real):
-        return float(value)
-    if isinstance(value, datetime):
-        if value.tzinfo is not None:
-            value = value.astimezone(timezone.utc)
-        return value.isoformat().replace('+00:00', 'Z')
-    if isinstance(value, date):
-        return value.isoformat()
-    if isinstance(value, PurePath):
-        return str(value)
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v, f'{where}.{k}') for k, v in value.items()}
-    if isinstance(value, (list, tuple, set, frozenset)):
-        items = sorted(value, key=str) if isinstance(value, (set, frozenset)) else value
-        return [_plain(v, f'{where}[{i}]') for i, v in enumerate(items)]
-    raise SessionError(
-        f'expected plain data (str, number, bool, list, mapping, datetime, path) at {where},'
-        f' got {type(value).__name__}'
-    )
-
-
-def session_to_dict(metadata: SessionMetadata,
-                    extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """The ``session.yaml`` mapping: ``format``, ``metadata``, then ``extra``'s keys."""
-    metadata.validate()
-    doc: dict[str, Any] = {'format': SESSION_FORMAT, 'metadata': metadata.to_dict()}
-    for key, value in (extra or {}).items():
-        k = str(key)
-        if k in doc:
-            raise SessionError(f'expected extra keys other than {sorted(doc)}, got {k!r}')
-        doc[k] = _plain(value, k)
-    return doc
-
-
-def write_session_yaml(session_dir: str | os.PathLike[str], metadata: SessionMetadata,
-                       extra: Mapping[str, Any] | None = None) -> Path:
-    """Write ``session_dir/session.yaml`` atomically with mode 0600; return its path.
-
-    ``extra`` holds what the recorder knows (start/stop time, topics, counts, drops,
-    calibration files ...): plain data, datetimes and paths.
-    """
-    doc = session_to_dict(metadata, extra)
-    text = ('# stereofas_ros recording session (biometric data: keep private)\n'
-            + yaml.safe_dump(doc, sort_keys=False, allow_unicode=True))
-    try:
-        return atomic_write_text(Path(session_dir) / SESSION_YAML, text, mode=FILE_MODE,
-                                 backup=False)
-    except OSError as exc:
-        raise SessionError(f'expected to write {SESSION_YAML} in {session_dir}, got: {exc}') \
-            from None
-
-
-def read_session_yaml(path: str | os.PathLike[str]) -> tuple[SessionMetadata, dict[str, Any]]:
-    """Read a ``session.yaml`` (or the folder holding it): the metadata and the rest."""
-    p = Path(path)
-    if p.is_dir():
-        p = p / SESSION_YAML
-    try:
-        data = yaml.safe_load(p.read_text(encoding='utf-8'))
-    except OSError as exc:
-        raise SessionError(f'expected a readable {SESSION_YAML} at {p}, got: {exc}') from None
-    except yaml.YAMLError as exc:
-        raise SessionError(f'expected valid YAML in {p}, got: {exc}') from None
-    if not isinstance(data, dict) or not isinstance(data.get('metadata'), Mapping):
-        raise SessionError(f'expected a mapping with a metadata mapping in {p}, got {data!r}')
-    try:
-        md = SessionMetadata.from_dict(data['metadata'])
-    except SessionError as exc:
-        raise SessionError(f'{p}: {exc}') from None
-    extra = {k: v for k, v in data.items() if k not in ('format', 'metadata')}
-    return md, extra
-
-
-# -------------------------------------------------------------------------- calibration
-
-def copy_calibration(files: Iterable[str | os.PathLike[str]],
-                     dest_dir: str | os.PathLike[str]) -> list[Path]:
-    """Copy calibration files into ``dest_dir/calibration/`` (folder 0700, files 0600).
-
-    Missing files (and folders) are skipped; the returned list holds only the copies made, in
-    the order given. Two sources with the same name are kept apart as ``name_2.ext`` ...
-    A file that exists but cannot be read raises :class:`SessionError`.
-    """
-    dest = Path(dest_dir) / CALIBRATION_DIR
-    try:
-        if not dest.is_dir():
-            mkdir_private(dest)
-        else:
-            os.chmod(dest, DIR_MODE)
-    except FileExistsError:
-        raise SessionError(f'expected {dest} to be a folder, got a file') from None
-    except OSError as exc:
-        raise SessionError(f'expected to create {dest}, got: {exc}') from None
-    copied: list[Path] = []
-    used: set[str] = set()
-    for f in files:
-        src = Path(f)
-        if not src.is_file():
-            continue
-        try:
-            data = src.read_bytes()
-        except FileNotFoundError:
-            continue
-        except OSError as exc:
-            raise SessionError(f'expected a readable calibration file {src}, got: {exc}') \
-                from None
-        name = src.name
-        i = 1
-        while name in used:
-            i += 1
-            name = f'{src.stem}_{i}{src.suffix}'
-        used.add(name)
-        target = dest / name
-        atomic_write_bytes(target, data, mode=FILE_MODE, backup=False)
-        try:  # keep the calibration's time stamps
-            st = src.stat()
-            os.utime(target, ns=(st.st_atime_ns, st.st_mtime_ns))
-        except OSError:
-            pass
-        copied.append(target)
-    return copied

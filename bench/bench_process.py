@@ -30,7 +30,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stereofas_ros.offline.process import (
+from stereofas_ros.offline import (
     FrameProcessor,
     iter_frames,
     open_bag,

@@ -33,15 +33,15 @@ from stereofas_ros.camera import (
     save_extrinsics,
 )
 from stereofas_ros.contract import ALIGNED_TOPICS, CAMERA_INFO, IMAGE
-from stereofas_ros.offline.process import (
+from stereofas_ros.offline import (
     LABEL_H,
     FrameGrouper,
     decode,
     header_stamp_ns,
-    image_array,
     process_bag,
     record_synthetic_session,
 )
+from stereofas_ros.pipeline import PipelineParams, image_array
 from stereofas_ros.session import SessionMetadata, read_session_yaml
 
 FRAMES = 24
@@ -287,11 +287,11 @@ def test_process_results_do_not_depend_on_how_they_travel(session, processed, tm
                                                            monkeypatch):
     """--jobs 2 moves frames and results through shared memory, or through the pipes when
     they do not fit: the same bag as one process, and no shared memory left behind."""
-    from stereofas_ros.offline import process as offline
+    from stereofas_ros.offline import pool
 
     before = _shm_segments()
     one = process_bag(session, tmp_path / 'one' / 'bag', jobs=1)
-    monkeypatch.setattr(offline, 'SLOT_BYTES', 64_000)  # no frame fits: the pipes
+    monkeypatch.setattr(pool, 'SLOT_BYTES', 64_000)  # no frame fits: the pipes
     piped = process_bag(session, tmp_path / 'piped' / 'bag', jobs=2)
     assert one.frames == piped.frames == FRAMES
     ref = read_bag_messages(processed[0])  # --jobs 2 through shared memory
@@ -352,7 +352,7 @@ def test_process_never_overwrites(session, processed, tmp_path):
 
 def test_mono16_ir_gives_mono16_aligned_ir_and_10_bit_rgbi(tmp_path):
     bag = record_synthetic_session(tmp_path / 's16', 3, ir_encoding='mono16',
-                                   copy_reference=True)
+                                   copy_reference=True, pipeline=PipelineParams())
     report = process_bag(bag, tmp_path / 'out' / 'bag', jobs=1)
     assert report.aligned_frames == 3 and not report.notes
     got = read_bag_messages(tmp_path / 'out' / 'bag')
@@ -564,7 +564,7 @@ def test_frame_grouper_orders_by_stamp_and_survives_drops_and_repeats():
 
 
 def test_core_offline_imports_no_ros():
-    code = ('import sys, stereofas_ros.offline.process; '
+    code = ('import sys, stereofas_ros.offline; '
             'print(sorted(m for m in sys.modules if m.startswith("rclpy") or '
             'm.endswith("_msgs")))')
     proc = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,

@@ -4,7 +4,7 @@ metadata and calibration) from a recorded session."""
 from __future__ import annotations
 
 from stereofas_ros.cli.process import ProgressBar, add_common, print_notes
-from stereofas_ros.offline.process import export_bag
+from stereofas_ros.offline import export_bag
 
 
 def add_parser(sub) -> None:
@@ -35,7 +35,8 @@ def run(args) -> int:
     bar = ProgressBar('export', enabled=not args.no_progress)
     try:
         report = export_bag(args.bag, args.out_dir, force=args.force,
-                            calibration_dir=args.calibration, recompute=args.recompute,
+                            calibration_dir=args.calibration, params_file=args.params,
+                            recompute=args.recompute,
                             raw=args.raw, jobs=args.jobs, namespace=args.namespace,
                             progress=bar)
     finally:
@@ -43,6 +44,7 @@ def run(args) -> int:
     print_notes('export', report)
     print(f'exported {report.frames} frames ({report.aligned_frames} with aligned depth) into'
           f' {args.out_dir} in {report.wall_s:.2f} s')
+    print(f'stage parameters: {report.params}')
     for path in report.outputs:
         print(f'wrote: {path}')
     return 0

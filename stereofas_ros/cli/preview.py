@@ -4,7 +4,7 @@ alignment, and depth edges over the RGB image)."""
 from __future__ import annotations
 
 from stereofas_ros.cli.process import add_common, print_notes
-from stereofas_ros.offline.process import preview_bag
+from stereofas_ros.offline import preview_bag
 
 
 def add_parser(sub) -> None:
@@ -26,6 +26,7 @@ def add_parser(sub) -> None:
 def run(args) -> int:
     out, result, report = preview_bag(args.bag, args.out_png, frame=args.frame,
                                       calibration_dir=args.calibration,
+                                      params_file=args.params,
                                       recompute=args.recompute, namespace=args.namespace)
     print_notes('preview', report)
     print(f'frame {result.index} (stamp {result.stamp_ns}; depth {result.depth_source},'

@@ -8,7 +8,7 @@ import sys
 import time
 from typing import TextIO
 
-from stereofas_ros.offline.process import Report, process_bag
+from stereofas_ros.offline import Report, process_bag
 
 
 def default_jobs() -> int:
@@ -21,6 +21,10 @@ def add_common(p, *, jobs: bool = True) -> None:
                    help='rig folder (ir.yaml, rgb.yaml, extrinsics.yaml, projector.yaml and its'
                    " reference PNG) to compute with; default: the session's stored calibration"
                    ' (its calibration/ folder and the camera_info of each frame)')
+    p.add_argument('--params', metavar='FILE',
+                   help='stage parameters to compute with: YAML with depth: (the matcher) and'
+                   ' align: (D2C, ir_bits) mappings, or a session.yaml; default: the ones the'
+                   " session recorded live (session.yaml's pipeline section), else the defaults")
     p.add_argument('--namespace', help='camera namespace of the topics (default: found in the'
                    ' bag, e.g. /camera)')
     if jobs:
@@ -97,7 +101,8 @@ def run(args) -> int:
     bar = ProgressBar('process', enabled=not args.no_progress)
     try:
         report = process_bag(args.in_bag, args.out_bag, calibration_dir=args.calibration,
-                             jobs=args.jobs, namespace=args.namespace, progress=bar)
+                             params_file=args.params, jobs=args.jobs,
+                             namespace=args.namespace, progress=bar)
     finally:
         bar.close()
     print_notes('process', report)
@@ -105,6 +110,7 @@ def run(args) -> int:
           f' {report.wall_s:.2f} s: {report.realtime_factor:.2f}x real time, {args.jobs} job(s)')
     print(f'depth: {report.depth_frames} frames, aligned: {report.aligned_frames} frames')
     print(f'calibration: {report.calibration}')
+    print(f'stage parameters: {report.params}')
     for path in report.outputs:
         print(f'wrote: {path}')
     return 0

@@ -157,12 +157,13 @@ class SessionWriter:
 
     # -- closing --------------------------------------------------------------------------
 
-    def finish(self, topics: Mapping[str, Any] | None = None, **sections: Any) -> Path | None:
-        """Close the bag and write the final session.yaml (``stopped`` is set when the
-        session has a ``started`` time)."""
+    def finish(self, topics: Mapping[str, Any] | None = None, *, stopped: bool = True,
+               **sections: Any) -> Path | None:
+        """Close the bag and write the final session.yaml; ``stopped``: set the stop time now
+        (a recording; a tool that rewrites a session keeps the recorded one)."""
         if self.bag is not None:
             self.bag.close()
-        if 'started' in self.sections:
+        if stopped:
             self.sections['stopped'] = datetime.now(timezone.utc)
         if topics is not None:
             self.sections['topics'] = dict(topics)

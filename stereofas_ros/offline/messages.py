@@ -1,0 +1,59 @@
+"""Serialized messages without rclpy: rosbags' typestore decodes and encodes the
+``sensor_msgs`` messages the nodes publish."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from stereofas_ros.bag import default_typestore
+from stereofas_ros.camera import (
+    CameraModel,
+)
+from stereofas_ros.contract import (
+    CAMERA_INFO,
+    IMAGE,
+)
+
+HOST_IS_BIGENDIAN = sys.byteorder == 'big'
+
+
+def decode(raw: bytes, msgtype: str) -> Any:
+    return default_typestore().deserialize_cdr(raw, msgtype)
+
+
+def encode(msg: Any, msgtype: str) -> bytes:
+    return bytes(default_typestore().serialize_cdr(msg, msgtype))
+
+
+def image_message(arr: np.ndarray, encoding: str, header: Any) -> bytes:
+    """A serialized Image of ``arr`` (host byte order, unpadded), as ``numpy_to_image``."""
+    t = default_typestore().types
+    arr = np.ascontiguousarray(arr)
+    h, w = arr.shape[:2]
+    msg = t[IMAGE](header=header, height=h, width=w, encoding=encoding,
+                   is_bigendian=int(HOST_IS_BIGENDIAN), step=w * arr.dtype.itemsize * (
+                       1 if arr.ndim == 2 else arr.shape[2]),
+                   data=arr.reshape(-1).view(np.uint8))
+    return encode(msg, IMAGE)
+
+
+def camera_info_message(model: CameraModel, header: Any) -> bytes:
+    """A serialized CameraInfo of a model, as ``ros.conversions.camera_info_from_model``."""
+    t = default_typestore().types
+    msg = t[CAMERA_INFO](
+        header=header, height=model.height, width=model.width,
+        distortion_model=model.distortion.model.value,
+        d=np.array([float(c) for c in model.distortion.coeffs], np.float64),
+        k=model.K.ravel(), r=model.R.ravel(), p=model.P.ravel(), binning_x=0, binning_y=0,
+        roi=t['sensor_msgs/msg/RegionOfInterest'](x_offset=0, y_offset=0, height=0, width=0,
+                                                  do_rectify=False))
+    return encode(msg, CAMERA_INFO)
+
+
+def with_header(msg: Any, header: Any, msgtype: str) -> bytes:
+    """``msg`` re-serialized with another header (the depth node's ``info.header = ...``)."""
+    return encode(replace(msg, header=header), msgtype)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from board_helpers import add_noise, blur, to_rgb, to_uint8, to_uint16, uneven_lighting
 
 from stereofas_ros.calibration import boards as B
 from stereofas_ros.camera import CameraModel, Extrinsics, Intrinsics, default_rig_dir, load_rig
@@ -116,13 +117,13 @@ def test_render_levels_and_background():
 
 def test_degradations():
     img = np.full((40, 60), 0.5, np.float32)
-    lit = B.uneven_lighting(img, strength=0.6)
+    lit = uneven_lighting(img, strength=0.6)
     assert lit.max() == pytest.approx(0.5, rel=1e-5) and lit.min() < 0.35
-    assert B.to_uint16(np.array([0.0, 0.5, 1.0]), 1000).tolist() == [0, 500, 1000]
-    assert B.to_uint8(np.array([0.0, 1.0])).tolist() == [0, 255]
-    n = B.add_noise(img, 0.01, seed=1)
+    assert to_uint16(np.array([0.0, 0.5, 1.0]), 1000).tolist() == [0, 500, 1000]
+    assert to_uint8(np.array([0.0, 1.0])).tolist() == [0, 255]
+    n = add_noise(img, 0.01, seed=1)
     assert abs(float(n.std()) - 0.01) < 0.002
-    assert B.to_rgb(img).shape == (40, 60, 3)
+    assert to_rgb(img).shape == (40, 60, 3)
 
 
 # ------------------------------------------------------------------------------ poses
@@ -140,7 +141,7 @@ def test_board_pose_sequence_is_varied_and_visible():
     assert spread > 45
     centres = []
     for p in poses:
-        for cam, T in ((RIG.ir, p), (RIG.rgb, B._compose(RIG.T_rgb_from_ir, p))):
+        for cam, T in ((RIG.ir, p), (RIG.rgb, RIG.T_rgb_from_ir.compose(p))):
             uv = B.project_board(RING, cam, T)
             assert uv[:, 0].min() > 0 and uv[:, 0].max() < cam.width - 1
             assert uv[:, 1].min() > 0 and uv[:, 1].max() < cam.height - 1
@@ -154,12 +155,12 @@ def test_board_pose_sequence_is_varied_and_visible():
 # ------------------------------------------------------------------------- detection
 
 def _degrade_rgb(img: np.ndarray, i: int) -> np.ndarray:
-    return B.to_rgb(B.add_noise(B.blur(img, 0.8), 0.01, i))
+    return to_rgb(add_noise(blur(img, 0.8), 0.01, i))
 
 
 def _degrade_ir(img: np.ndarray, i: int) -> np.ndarray:
     """Dim (10 bits of 16), unevenly lit 960 nm frame."""
-    return B.to_uint16(B.add_noise(B.uneven_lighting(B.blur(img, 0.9), 0.6), 0.006, i), 1023)
+    return to_uint16(add_noise(uneven_lighting(blur(img, 0.9), 0.6), 0.006, i), 1023)
 
 
 def _errors(board, camera, degrade, n=8, seed=5, invert=False, **pose_kw):
@@ -243,7 +244,7 @@ def test_not_found_has_a_reason():
         assert det.reason.startswith('board not found'), det.reason
     # a few corners only: partial
     T = Extrinsics.create(np.eye(3), [-0.2, -0.17, 0.4])
-    img = B.to_uint8(B.render_board(CHARUCO, RIG.rgb, T))
+    img = to_uint8(B.render_board(CHARUCO, RIG.rgb, T))
     img[:, 80:] = 200
     det = CHARUCO.detect(img)
     assert not det.ok and ('partial' in det.reason or 'not found' in det.reason)

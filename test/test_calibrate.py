@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from board_helpers import add_noise, blur, to_rgb, to_uint16, uneven_lighting
 
 from stereofas_ros.calibration import (
     QualityGates,
@@ -69,12 +70,12 @@ CASES = {
 
 
 def ir_frame(img: np.ndarray, i: int) -> np.ndarray:
-    return B.to_uint16(B.add_noise(B.uneven_lighting(B.blur(img, 0.9), 0.6), 0.006, 2 * i),
+    return to_uint16(add_noise(uneven_lighting(blur(img, 0.9), 0.6), 0.006, 2 * i),
                        1023)
 
 
 def rgb_frame(img: np.ndarray, i: int) -> np.ndarray:
-    return B.to_rgb(B.add_noise(B.blur(img, 0.8), 0.01, 2 * i + 1))
+    return to_rgb(add_noise(blur(img, 0.8), 0.01, 2 * i + 1))
 
 
 def rig_poses(board, distance: float, overhang: float, seed: int = 0) -> list[Extrinsics]:

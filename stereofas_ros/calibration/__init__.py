@@ -1,4 +1,11 @@
-"""Calibration boards, their detection and rendering, Zhang calibration and its report."""
+"""Calibration boards (detection, rendering, poses), Zhang calibration, its quality gates,
+files and report.
+
+Modules: ``boards`` (a subpackage: the board families, their detectors, the renderer and
+pose sequences), ``zhang`` (mono and stereo calibration), ``quality`` (the gates and the
+figures they judge), ``results`` (what a calibration gives), ``files`` (the calibration folder:
+YAMLs, summary.yaml, the refusal rules) and ``report`` (the report image).
+"""
 
 from stereofas_ros.calibration.boards import (
     Board,
@@ -8,50 +15,53 @@ from stereofas_ros.calibration.boards import (
     CircleGridBoard,
     Detection,
     Footprint,
-    add_noise,
-    blur,
     board_coordinates,
     board_pose_sequence,
     canonical_order,
     correct_eccentricity,
+    jacobian_at,
     make_board,
     project_board,
     refine_saddle,
     render_board,
     to_gray_float,
     to_gray_u8,
-    to_rgb,
-    to_uint8,
-    to_uint16,
-    uneven_lighting,
     views_tilt_deg,
 )
-from stereofas_ros.calibration.zhang import (
+from stereofas_ros.calibration.files import (
     EXTRINSICS_FILE,
-    HEADER_H,
-    PANEL_H,
-    PANEL_W,
     REPORT_FILE,
     SUMMARY_FILE,
     WORSE_RATIO,
-    CalibrationResults,
-    MonoResult,
-    QualityGates,
-    StereoResult,
-    calibrate_mono,
-    calibrate_stereo,
-    calibrate_views,
     calibration_problems,
-    detections_coverage,
-    optical_frame,
-    points_coverage,
     read_summary,
+    summary_dict,
+    write_calibration,
+)
+from stereofas_ros.calibration.quality import (
+    DEFAULT_GATES,
+    QualityGates,
+    points_coverage,
+    view_tilt_deg,
+)
+from stereofas_ros.calibration.report import (
+    HEADER_H,
+    PANEL_H,
+    PANEL_W,
     render_report,
     report_png,
     report_size,
-    summary_dict,
-    view_tilt_deg,
-    write_calibration,
+)
+from stereofas_ros.calibration.results import (
+    CalibrationResults,
+    MonoResult,
+    StereoResult,
+)
+from stereofas_ros.calibration.zhang import (
+    calibrate_mono,
+    calibrate_stereo,
+    calibrate_views,
+    optical_frame,
 )
 
 __all__ = [
@@ -61,6 +71,7 @@ __all__ = [
     'CharucoBoard',
     'ChessboardBoard',
     'CircleGridBoard',
+    'DEFAULT_GATES',
     'Detection',
     'EXTRINSICS_FILE',
     'Footprint',
@@ -73,8 +84,6 @@ __all__ = [
     'SUMMARY_FILE',
     'StereoResult',
     'WORSE_RATIO',
-    'add_noise',
-    'blur',
     'board_coordinates',
     'board_pose_sequence',
     'calibrate_mono',
@@ -83,7 +92,7 @@ __all__ = [
     'calibration_problems',
     'canonical_order',
     'correct_eccentricity',
-    'detections_coverage',
+    'jacobian_at',
     'make_board',
     'optical_frame',
     'points_coverage',
@@ -97,10 +106,6 @@ __all__ = [
     'summary_dict',
     'to_gray_float',
     'to_gray_u8',
-    'to_rgb',
-    'to_uint16',
-    'to_uint8',
-    'uneven_lighting',
     'view_tilt_deg',
     'views_tilt_deg',
     'write_calibration',

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from conftest import wait_until
@@ -17,6 +19,7 @@ from stereofas_ros.camera import (
     load_extrinsics,
     load_projector,
     load_rig,
+    save_camera_model,
 )
 from stereofas_ros.depth import load_reference_png
 from stereofas_ros.nodes.calibration_service import CalibrationService
@@ -97,6 +100,85 @@ def test_capture_calibrate_push(rig_nodes, tmp_path):
     assert {p.name: p.read_bytes() for p in (tmp_path / 'calib').iterdir()} == before
 
 
+def give_views(calib: CalibrationService, n: int = 12) -> None:
+    """Views of the synthetic board straight into the node (no capture over DDS)."""
+    rig = load_rig(default_rig_dir())
+    cam = SyntheticCamera(rig, SyntheticConfig(scene=SceneKind.BOARD, board_poses=n))
+    board = calib.board()
+    for i in range(n):
+        f = cam.render(i)
+        calib.views.append((board.detect(f.ir), board.detect(f.rgb)))
+    calib.sizes = {'ir': (640, 400), 'rgb': (640, 480)}
+
+
+def test_driver_that_refuses_rgb_keeps_the_previous_ir(ros_context, spinner, mt_spinner,
+                                                       tmp_path):
+    """The driver takes the IR calibration, then cannot write the RGB one (its file's folder
+    is a file): the IR calibration is pushed back, in force and on disk, nothing is written
+    and the reply says so."""
+    rig = load_rig(default_rig_dir())
+    ir_file = tmp_path / 'driver' / 'ir.yaml'
+    old = replace(rig.ir, intrinsics=replace(rig.ir.intrinsics, fx=rig.ir.intrinsics.fx * 1.02))
+    save_camera_model(ir_file, old)  # the driver's IR calibration: not the truth
+    (tmp_path / 'blocker').write_text('a file, not a folder')
+    driver = spinner.add(CameraDriver(context=ros_context, parameter_overrides=[
+        Parameter('synthetic.scene', value='plane'), Parameter('fps', value=5.0),
+        Parameter('rgb.camera_info_url', value=str(tmp_path / 'blocker' / 'rgb.yaml')),
+        Parameter('ir.camera_info_url', value=str(ir_file))]))
+    calib = mt_spinner.add(CalibrationService(context=ros_context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path / 'calib')), Parameter('min_views', value=3)]))
+    client = spinner.add(Node('client', context=ros_context))
+    infos = []
+    client.create_subscription(CameraInfo, '/camera/ir/camera_info', infos.append,
+                               qos_profile_sensor_data)
+    before = {s: driver.models[s] for s in ('ir', 'rgb')}
+    assert before['ir'].intrinsics == load_camera_model(ir_file).intrinsics
+    give_views(calib)
+    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
+    assert not resp.success
+    assert 'driver refused the rgb calibration' in resp.message, resp.message
+    assert 'the new ir calibration had been applied and was restored' in resp.message
+    assert 'nothing was written' in resp.message
+    # The previous IR calibration is in force and in the driver's file again ...
+    for got in (driver.models['ir'], load_camera_model(ir_file)):
+        assert got.intrinsics == before['ir'].intrinsics
+        assert got.distortion == before['ir'].distortion
+    assert driver.models['rgb'] == before['rgb']
+    fx = before['ir'].intrinsics.fx
+    assert wait_until(lambda: infos and infos[-1].k[0] == fx, timeout=5.0)
+    # ... the refused pair's IR calibration is the driver's .bak, as the reply says ...
+    refused = load_camera_model(ir_file.with_name('ir.yaml.bak'))
+    assert abs(refused.intrinsics.fx / rig.ir.intrinsics.fx - 1) < 0.005
+    # ... and the calibration service wrote nothing.
+    assert not (tmp_path / 'calib').exists() or not any((tmp_path / 'calib').iterdir())
+
+
+def test_unwritable_output_dir_restores_both(ros_context, spinner, mt_spinner, tmp_path):
+    """The driver takes both calibrations, then the files cannot be written: both are pushed
+    back to the previous ones."""
+    (tmp_path / 'blocker').write_text('a file, not a folder')
+    driver = spinner.add(CameraDriver(context=ros_context, parameter_overrides=[
+        Parameter('synthetic.scene', value='plane'), Parameter('fps', value=5.0),
+        Parameter('rgb.camera_info_url', value=str(tmp_path / 'driver' / 'rgb.yaml')),
+        Parameter('ir.camera_info_url', value=str(tmp_path / 'driver' / 'ir.yaml'))]))
+    calib = mt_spinner.add(CalibrationService(context=ros_context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path / 'blocker' / 'calib')),
+        Parameter('min_views', value=3)]))
+    client = spinner.add(Node('client', context=ros_context))
+    before = {s: driver.models[s] for s in ('ir', 'rgb')}
+    give_views(calib)
+    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
+    assert not resp.success and 'calibration not written' in resp.message, resp.message
+    for s in ('ir', 'rgb'):
+        assert f'the new {s} calibration had been applied and was restored' in resp.message
+        assert driver.models[s].intrinsics == before[s].intrinsics
+        assert driver.models[s].distortion == before[s].distortion
+        assert load_camera_model(tmp_path / 'driver' / f'{s}.yaml').intrinsics == \
+            before[s].intrinsics
+
+
 def test_driver_that_does_not_answer(ros_context, spinner, mt_spinner, tmp_path):
     calib = mt_spinner.add(CalibrationService(context=ros_context, parameter_overrides=[
         Parameter('output_dir', value=str(tmp_path / 'calib')), Parameter('min_views', value=3),
@@ -105,13 +187,7 @@ def test_driver_that_does_not_answer(ros_context, spinner, mt_spinner, tmp_path)
     resp = call(client, '/camera/calibration/capture')
     assert not resp.success and 'no synchronised' in resp.message  # nothing publishes
     # Give it views from the synthetic board directly, then calibrate without a driver.
-    rig = load_rig(default_rig_dir())
-    cam = SyntheticCamera(rig, SyntheticConfig(scene=SceneKind.BOARD, board_poses=12))
-    board = calib.board()
-    for i in range(12):
-        f = cam.render(i)
-        calib.views.append((board.detect(f.ir), board.detect(f.rgb)))
-    calib.sizes = {'ir': (640, 400), 'rgb': (640, 480)}
+    give_views(calib)
     resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
     assert not resp.success and 'set_camera_info' in resp.message
     assert not (tmp_path / 'calib').exists() or not any((tmp_path / 'calib').iterdir())

@@ -3,11 +3,18 @@ the speckle reference capture, as services.
 
 Services (std_srvs/Trigger): ``calibration/capture`` (the next synchronised RGB + IR pair;
 kept if the board is found in both), ``calibration/calibrate`` (mono + stereo; pushes the
-result to the driver through ``rgb/set_camera_info`` and ``ir/set_camera_info``, then writes
+result to the driver through ``ir/set_camera_info`` and ``rgb/set_camera_info``, then writes
 the YAMLs and publishes ``extrinsics/ir_to_rgb``), ``calibration/reset`` and
 ``calibration/capture_reference`` (averages N speckle frames of a wall at z0 into the
-reference image and writes the projector YAML). A calibration that fails its quality gates,
-or a driver that refuses it, leaves every file as it was.
+reference image and writes the projector YAML). A calibration that fails its quality gates
+leaves every file as it was.
+
+The push is all or nothing: both calibrations are first checked as the driver checks them
+(the CameraInfo parsed and validated: K, D, size against the stream's), and the driver's
+calibrations in force are remembered from ``ir/camera_info`` and ``rgb/camera_info``. If the
+driver refuses the second (or the files cannot be written), the first is pushed back to the
+previous calibration (the driver keeps the file it replaces as ``.bak``), nothing is written
+to ``output_dir``, and the reply says what was applied, refused and restored.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from geometry_msgs.msg import TransformStamped
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import Image
+from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
@@ -41,6 +48,7 @@ from stereofas_ros.pipeline import ExactSynchronizer
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     image_to_numpy,
+    model_from_camera_info,
     stamp_to_ns,
     transform_from_extrinsics,
 )
@@ -71,6 +79,7 @@ SPECS = [
     *qos_params('sub_qos', 'best_effort', depth=5),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
+STREAMS = ('ir', 'rgb')  # the order of the pushes to the driver
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -113,6 +122,7 @@ class CalibrationService(Node):
         self._speckle: list = []
         self._speckle_want = 0
         self._speckle_done: _Waiter | None = None
+        self.driver_infos: dict[str, CameraInfo] = {}  # the driver's calibration in force
         self.sync = ExactSynchronizer(('ir', 'rgb'), queue_size=4)
         data = ReentrantCallbackGroup()
         services = MutuallyExclusiveCallbackGroup()
@@ -122,6 +132,10 @@ class CalibrationService(Node):
                                      qos, callback_group=data)
         self.create_subscription(Image, 'speckle/image_raw', self._on_speckle, qos,
                                  callback_group=data)
+        for s in STREAMS:
+            self.create_subscription(CameraInfo, f'{s}/camera_info',
+                                     lambda m, s=s: self._on_camera_info(s, m), qos,
+                                     callback_group=data)
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', LATCHED)
         self.clients_ = {s: self.create_client(SetCameraInfo, f'{s}/set_camera_info',
                                                callback_group=data) for s in ('ir', 'rgb')}
@@ -153,6 +167,10 @@ class CalibrationService(Node):
             waiters, self._pair_waiters = self._pair_waiters, []
         for w in waiters:
             w.set((synced[-1].items['ir'], synced[-1].items['rgb']))
+
+    def _on_camera_info(self, stream: str, msg: CameraInfo) -> None:
+        with self._lock:
+            self.driver_infos[stream] = msg
 
     def _on_speckle(self, msg: Image) -> None:
         with self._lock:
@@ -221,18 +239,18 @@ class CalibrationService(Node):
             resp.success, resp.message = False, f'calibration failed: {exc}'
             return resp
         cams = results.cameras
+        previous: dict[str, CameraInfo] = {}
         if self.p['push_to_driver']:
-            for stream in ('ir', 'rgb'):
-                ok, why = self._push(stream, cams[stream])
-                if not ok:
-                    resp.success = False
-                    resp.message = f'driver refused the {stream} calibration: {why}; no file' \
-                                   ' was written'
-                    return resp
+            failure, previous = self._push_to_driver(cams)
+            if failure:
+                resp.success, resp.message = False, failure
+                return resp
         try:
             paths = write_calibration(self.output_dir, results, force=bool(self.p['force']))
-        except StereofasError as exc:
-            resp.success, resp.message = False, f'calibration not written: {exc}'
+        except (StereofasError, OSError) as exc:
+            resp.success = False
+            resp.message = f'calibration not written: {exc}' + self._restore(list(previous),
+                                                                              previous)
             return resp
         ext = results.stereo.T_second_from_first
         self.pub_ext.publish(transform_from_extrinsics(
@@ -245,17 +263,86 @@ class CalibrationService(Node):
                         + ', '.join(str(p) for p in paths.values()))
         return resp
 
-    def _push(self, stream: str, model) -> tuple[bool, str]:
+    def _driver_would_refuse(self, stream: str, info: CameraInfo, current: CameraInfo) -> str:
+        """Why the driver would refuse ``info`` for ``stream`` ('' if it would take it): its
+        own checks (camera_driver's set_camera_info: the CameraInfo parsed and validated by
+        ``model_from_camera_info``, K, D and size; the size must be the stream's, that of
+        the ``current`` camera_info it publishes)."""
+        try:
+            model = model_from_camera_info(info, name=stream)
+        except StereofasError as exc:
+            return str(exc)
+        w, h = int(current.width), int(current.height)
+        if (model.width, model.height) != (w, h):
+            return (f'expected a {stream} calibration for {w}x{h}, got'
+                    f' {model.width}x{model.height}')
+        return ''
+
+    def _push_to_driver(self, cams) -> tuple[str, dict[str, CameraInfo]]:
+        """Push the IR, then the RGB calibration, all or nothing.
+
+        Returns ('', the driver's previous camera_info per stream) when both were applied;
+        otherwise the reply's message (what was applied, refused and restored) and {}.
+        """
+        nothing = f'nothing was pushed to the driver or written to {self.output_dir}'
+        for s in STREAMS:
+            if not self.clients_[s].service_is_ready():
+                return f'{self.clients_[s].srv_name} is not available; {nothing}', {}
+        with self._lock:
+            previous = {s: self.driver_infos[s] for s in STREAMS if s in self.driver_infos}
+        missing = [f'{s}/camera_info' for s in STREAMS if s not in previous]
+        if missing:
+            return (f'no {" or ".join(missing)} from the driver yet (needed to restore its'
+                    f' calibration if it refuses the other one); {nothing}'), {}
+        infos = {s: camera_info_from_model(cams[s]) for s in STREAMS}
+        for s in STREAMS:
+            why = self._driver_would_refuse(s, infos[s], previous[s])
+            if why:
+                return f'the driver would refuse the {s} calibration: {why}; {nothing}', {}
+        applied: list[str] = []
+        for s in STREAMS:
+            ok, why, answered = self._push(s, infos[s])
+            if not ok:
+                # unanswered: it may have been applied all the same
+                undo = applied + ([] if answered else [s])
+                return (f'driver refused the {s} calibration: {why}'
+                        + self._restore(undo, previous, unsure=() if answered else (s,))
+                        + f'; nothing was written to {self.output_dir}'), {}
+            applied.append(s)
+        return '', previous
+
+    def _restore(self, streams: list[str], previous: dict[str, CameraInfo],
+                 unsure: tuple[str, ...] = ()) -> str:
+        """Push the ``previous`` calibrations of ``streams`` back (last applied first; those
+        in ``unsure`` may not have been applied); what happened, for the reply ('' for no
+        streams)."""
+        out = []
+        for s in reversed(streams):
+            ok, why, _ = self._push(s, previous[s])
+            if ok:
+                how = 'may have been' if s in unsure else 'had been'
+                out.append(f'the new {s} calibration {how} applied and was restored to the'
+                           ' previous one (the driver keeps the replaced file as .bak)')
+            else:
+                out.append(f'the new {s} calibration may be in force: restoring the previous'
+                           f' one failed: {why}')
+                self.get_logger().error(f'{s} calibration not restored: {why}')
+        return ''.join(f'; {o}' for o in out)
+
+    def _push(self, stream: str, info: CameraInfo) -> tuple[bool, str, bool]:
+        """Send ``info`` to the driver's ``<stream>/set_camera_info``: (success, the driver's
+        message or why not, whether the driver answered)."""
         client = self.clients_[stream]
         if not client.service_is_ready():
-            return False, f'{client.srv_name} is not available'
-        req = SetCameraInfo.Request(camera_info=camera_info_from_model(model))
+            return False, f'{client.srv_name} is not available', True
+        req = SetCameraInfo.Request(camera_info=info)
         waiter = _Waiter()
         client.call_async(req).add_done_callback(lambda f: waiter.set(f.result()))
         answer = waiter.wait(float(self.p['timeout_s']))
         if answer is None:
-            return False, f'no answer from {client.srv_name} within {self.p["timeout_s"]:g} s'
-        return bool(answer.success), str(answer.status_message)
+            return (False, f'no answer from {client.srv_name} within {self.p["timeout_s"]:g} s',
+                    False)
+        return bool(answer.success), str(answer.status_message), True
 
     def _on_reset(self, _req, resp):
         n = len(self.views)

@@ -36,6 +36,7 @@ from stereofas_ros.bag import (
 )
 from stereofas_ros.errors import BagError, ConfigError
 from stereofas_ros.ros.launch import NodeProcess
+from stereofas_ros.session.bag_session import bag_session_info
 
 TS = get_typestore(Stores.ROS2_KILTED)
 IMAGE = 'sensor_msgs/msg/Image'
@@ -456,8 +457,8 @@ def test_writer_closes_chunks_of_slow_topics_on_time(tmp_path):
 
 
 def test_writer_background_thread_keeps_a_crash_copy_complete(tmp_path):
-    """Without further writes, the writer's thread puts the open chunk on disk within a
-    second and refreshes metadata.yaml (counts, custom data) for the repair."""
+    """Without further writes, the writer's thread puts the open chunk on disk within about
+    FLUSH_INTERVAL_S and refreshes metadata.yaml (counts, custom data) for the repair."""
     path = tmp_path / 'bag'
     bag = BagWriter(path)
     try:
@@ -467,7 +468,11 @@ def test_writer_background_thread_keeps_a_crash_copy_complete(tmp_path):
         bag.add_topic(NOTE, STRING, [make_qos(durability='transient_local', depth=1)])
         for i in range(3):
             bag.write(NOTE, T0 + i, string_cdr(f'm{i}'))
-        time.sleep(1.0)
+        # The thread closes the open chunk and flushes it within FLUSH_INTERVAL_S: wait until
+        # every message is in the file (a message record ends with its payload), then copy.
+        payloads = [string_cdr(f'm{i}') for i in range(3)]
+        assert wait_until(lambda: all(p in (path / 'bag.mcap').read_bytes() for p in payloads),
+                          timeout=5.0)
         crash = tmp_path / 'crash'
         shutil.copytree(path, crash)
         assert wait_until(lambda: yaml.safe_load((path / 'metadata.yaml').read_text())[
@@ -578,7 +583,7 @@ def test_sigkill_of_a_recording_recorder_loses_at_most_the_last_second(tmp_path,
     assert {t['topic_metadata']['name']: t['message_count']
             for t in meta['topics_with_message_count']} == counts
     assert yaml.safe_load(meta['custom_data']['stereofas.session'])['subject_id'] == 'subj-7'
-    info = bag_info(bag)
+    info = bag_session_info(bag)
     assert info['session']['attack_type'] == 'print'
     assert 27.0 < info['topics'][RGB]['rate_hz'] < 33.0
 

@@ -423,10 +423,9 @@ def test_sequence_tracker_topics_are_separate():
 
 
 def _write_mixed(path: Path, chunks_installed: bool, monkeypatch) -> bytes:
-    from stereofas_ros.bag import io as bagio
     from stereofas_ros.bag import mcapchunks
 
-    monkeypatch.setattr(bagio.mcapchunks, 'install',
+    monkeypatch.setattr(mcapchunks, 'install',
                         mcapchunks.install if chunks_installed else (lambda storage: False))
     with BagWriter(path, background=False, flush_interval_s=1e9) as bag:
         bag.add_topic(NOTE, STRING)
@@ -461,3 +460,45 @@ def test_piece_chunks_copy_buffers_the_caller_may_reuse(tmp_path):
         buf[40:] = b'\x00' * (len(buf) - 40)  # the caller reuses its buffer before the close
     with Reader(path) as reader:
         assert [bytes(r) for _, _, r in reader.messages()] == [want, want]
+
+
+def test_piece_chunks_fall_back_to_the_plain_writer_on_another_rosbags(tmp_path, monkeypatch):
+    """mcapchunks patches rosbags 0.11's writer internals: on another version it leaves the
+    writer alone and says so once; the bags are rosbags' own and read back the same."""
+    from stereofas_ros.bag import mcapchunks
+
+    assert mcapchunks.rosbags_supported(mcapchunks.ROSBAGS_VERSION)  # the pinned one
+    assert not mcapchunks.rosbags_supported('0.12.0')
+    assert not mcapchunks.rosbags_supported('0.10.9')
+    assert not mcapchunks.rosbags_supported('not a version')
+    monkeypatch.setattr(mcapchunks, 'ROSBAGS_VERSION', '0.12.0')
+    raw = image_cdr(1, 64, 48)
+    with pytest.warns(RuntimeWarning, match='rosbags 0.12.0') as caught:
+        for name in ('a', 'b'):  # two bags, one warning
+            with BagWriter(tmp_path / name, background=False) as bag:
+                bag.add_topic(RGB, IMAGE)
+                assert not isinstance(bag._writer.storage.chunk.bio, mcapchunks.PieceBuffer)
+                bag.write(RGB, T0, raw)
+    assert len([w for w in caught if 'mcapchunks' in str(w.message)]) == 1
+    for name in ('a', 'b'):
+        with Reader(tmp_path / name) as reader:
+            assert [bytes(r) for _, _, r in reader.messages()] == [raw]
+
+
+def test_piece_chunks_fall_back_when_the_writer_internals_changed():
+    from types import SimpleNamespace
+
+    from stereofas_ros.bag import mcapchunks
+
+    class Changed(SimpleNamespace):
+        def write(self, *args):
+            pass
+
+        def close_chunk(self):
+            pass
+
+    storage = Changed(chunk=None, chunks=[], bio=None, channel_stats={}, compression='',
+                      message_start_time=0, message_end_time=0)
+    with pytest.warns(RuntimeWarning, match='pending chunk is not a dataclass'):
+        assert mcapchunks.install(storage) is False
+    assert storage.chunk is None  # nothing changed

@@ -1,32 +1,26 @@
-"""rosbag2 (MCAP) recordings: writer, reader and playback, info, repair."""
+"""rosbag2 (MCAP) recordings: writer, reader and playback, info, repair.
 
-from stereofas_ros.bag.io import (
-    ALL_TOPICS,
-    BAG_VERSION,
-    FLUSH_INTERVAL_S,
-    FSYNC_INTERVAL_S,
-    HOUSEKEEPING_PERIOD_S,
-    METADATA_INTERVAL_S,
-    SEQUENCE_NUMBER_UNSUPPORTED,
-    BagPlayback,
-    BagTopic,
-    BagWriter,
-    ReplayClock,
-    SequenceTracker,
-    TopicStats,
-    bag_info,
-    default_typestore,
-    make_qos,
-    parse_remaps,
-    rate_hz,
-    read_bag_summary,
-    select_topics,
+Modules: ``typestore`` (types, QoS, hashes), ``writer`` (BagWriter) and ``mcapchunks`` (its
+zero-copy chunks), ``sequence`` (drop counting), ``reader`` (BagPlayback, summaries), ``info``
+(bag info), ``replay`` (clock, topic selection), ``layout`` (find/check a bag, recording
+locks), ``metadata_yaml`` (rosbag2 metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP
+records and summaries through the ``mcap`` library), ``rebuild`` (damaged MCAP -> complete
+one), ``sqlite`` (.db3 bags), ``repair`` (repair_bag).
+"""
+
+from stereofas_ros.bag.info import bag_info, rate_hz
+from stereofas_ros.bag.layout import (
+    SQLITE_MAGIC,
+    BagLayout,
+    being_recorded,
+    check_bag,
+    find_bag,
+    lock_for_writing,
+    mcap_problem,
+    sqlite_problem,
 )
-from stereofas_ros.bag.repair import (
-    CHUNK_TARGET_BYTES,
+from stereofas_ros.bag.mcaprecords import (
     MCAP_MAGIC,
-    METADATA_KEY,
-    METADATA_YAML,
     OP_ATTACHMENT,
     OP_ATTACHMENT_INDEX,
     OP_CHANNEL,
@@ -43,28 +37,36 @@ from stereofas_ros.bag.repair import (
     OP_STATISTICS,
     OP_SUMMARY_OFFSET,
     ROSBAG2_METADATA_NAME,
-    SQLITE_MAGIC,
-    STORAGE_SUFFIX,
-    BagLayout,
     ChannelInfo,
-    FileStats,
     McapScan,
-    RepairReport,
     SchemaInfo,
-    being_recorded,
-    check_bag,
-    find_bag,
-    lock_for_writing,
-    mcap_problem,
-    mcap_topic_times,
+)
+from stereofas_ros.bag.mcapsummary import mcap_topic_times
+from stereofas_ros.bag.metadata_yaml import (
+    METADATA_KEY,
+    METADATA_YAML,
+    STORAGE_SUFFIX,
+    FileStats,
     metadata_yaml_text,
-    rebuild_mcap,
-    repair_bag,
     rosbag2_metadata,
-    sqlite_problem,
-    sqlite_topic_times,
     topic_entry,
     write_metadata_yaml,
+)
+from stereofas_ros.bag.reader import BagPlayback, BagTopic, read_bag_summary
+from stereofas_ros.bag.rebuild import CHUNK_TARGET_BYTES, rebuild_mcap
+from stereofas_ros.bag.repair import RepairReport, repair_bag
+from stereofas_ros.bag.replay import ALL_TOPICS, ReplayClock, parse_remaps, select_topics
+from stereofas_ros.bag.sequence import SEQUENCE_NUMBER_UNSUPPORTED, SequenceTracker
+from stereofas_ros.bag.sqlite import sqlite_topic_times
+from stereofas_ros.bag.typestore import default_typestore, make_qos
+from stereofas_ros.bag.writer import (
+    BAG_VERSION,
+    FLUSH_INTERVAL_S,
+    FSYNC_INTERVAL_S,
+    HOUSEKEEPING_PERIOD_S,
+    METADATA_INTERVAL_S,
+    BagWriter,
+    TopicStats,
 )
 
 __all__ = [

@@ -8,14 +8,34 @@ replaces, on one writer's storage, the message write and the chunk close by vers
 keep the chunk as a list of pieces (the serialized messages by reference) and write them to
 the file as they are. The file is byte for byte what rosbags writes (uncompressed chunks);
 everything else (schemas, channels, summary, statistics) is still rosbags' own code.
+
+This patches rosbags' internals (``McapWriter.chunk``, a ``PendingChunk`` dataclass, its
+``write``/``close_chunk`` and counters), as rosbags 0.11 has them. On another rosbags version,
+or internals that are not as expected, :func:`install` leaves the writer as it is (rosbags'
+own, slower code) and warns once.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import struct
 import types
+import warnings
 from collections import defaultdict
+from importlib.metadata import PackageNotFoundError, version
 from typing import Any
+
+SUPPORTED_ROSBAGS = ((0, 11), (0, 12))
+"""[first, end) (major, minor) of the rosbags versions whose MCAP writer this patches (keep
+in step with requirements/base.txt and setup.py)."""
+try:
+    ROSBAGS_VERSION = version('rosbags')
+except PackageNotFoundError:  # pragma: no cover - rosbags is a dependency
+    ROSBAGS_VERSION = ''
+_CHUNK_FIELDS = ('message_start_time', 'message_end_time', 'bio', 'msgs')
+_STORAGE_ATTRS = ('chunk', 'chunks', 'bio', 'channel_stats', 'compression',
+                  'message_start_time', 'message_end_time', 'write', 'close_chunk')
+_warned: set[str] = set()
 
 _MESSAGE_HEAD = struct.Struct('<BQHIQQ')  # op, record length, channel, sequence, 2 times
 _CHUNK_HEAD = struct.Struct('<BQQQQI')  # op, record length, start, end, size, crc
@@ -117,13 +137,52 @@ class _Record:
         return self._body
 
 
+def rosbags_supported(rosbags_version: str) -> bool:
+    """Whether ``rosbags_version`` (e.g. '0.11.9') is in :data:`SUPPORTED_ROSBAGS`."""
+    try:
+        major, minor = (int(p) for p in rosbags_version.split('.')[:2])
+    except ValueError:
+        return False
+    first, end = SUPPORTED_ROSBAGS
+    return first <= (major, minor) < end
+
+
+def _internals_problem(storage: Any) -> str | None:
+    missing = [a for a in _STORAGE_ATTRS if not hasattr(storage, a)]
+    if missing:
+        return f'its MCAP writer has no {", ".join(missing)}'
+    chunk = storage.chunk
+    if not dataclasses.is_dataclass(chunk) or isinstance(chunk, type) or tuple(
+            f.name for f in dataclasses.fields(chunk)) != _CHUNK_FIELDS:
+        return f'its pending chunk is not a dataclass of {", ".join(_CHUNK_FIELDS)}'
+    if not hasattr(getattr(chunk, 'bio', None), 'getvalue'):
+        return 'its pending chunk has no BytesIO buffer'
+    return None
+
+
+def _fall_back(reason: str) -> bool:
+    if reason not in _warned:
+        _warned.add(reason)
+        warnings.warn(f'stereofas_ros.bag.mcapchunks: {reason}; writing bags with the plain'
+                      ' rosbags writer (correct, but more copies per message)',
+                      RuntimeWarning, stacklevel=3)
+    return False
+
+
 def install(storage: Any) -> bool:
     """Use the piece chunks on a freshly opened rosbags McapWriter with uncompressed chunks
     (nothing written to its chunk but the schemas and channels so far). False if the
-    storage is not one (nothing changed)."""
-    chunk = getattr(storage, 'chunk', None)
-    if getattr(storage, 'compression', None) != '' or chunk is None or chunk.msgs \
-            or not hasattr(storage, 'channel_stats') or not hasattr(storage, 'bio'):
+    storage is not one (nothing changed); also False, with one warning, on a rosbags version
+    outside :data:`SUPPORTED_ROSBAGS` or whose writer internals are not as expected."""
+    if not rosbags_supported(ROSBAGS_VERSION):
+        first, end = ('.'.join(map(str, v)) for v in SUPPORTED_ROSBAGS)
+        return _fall_back(f'rosbags {ROSBAGS_VERSION} is not in the range it was written for'
+                          f' (>={first}, <{end})')
+    problem = _internals_problem(storage)
+    if problem is not None:
+        return _fall_back(f'rosbags {ROSBAGS_VERSION}: {problem}')
+    chunk = storage.chunk
+    if storage.compression != '' or chunk.msgs:
         return False
     pieces = PieceBuffer()
     pieces.write(chunk.bio.getvalue())  # schemas and channels written before

@@ -6,8 +6,9 @@ import json
 from datetime import datetime, timezone
 from typing import Any
 
-from stereofas_ros.bag import bag_info, repair_bag
+from stereofas_ros.bag import repair_bag
 from stereofas_ros.contract import SESSION_KEY
+from stereofas_ros.session.bag_session import bag_session_info
 
 
 def add_parser(sub) -> None:
@@ -86,7 +87,7 @@ def format_info(info: dict[str, Any]) -> str:
 
 
 def run_info(args) -> int:
-    info = bag_info(args.bag)
+    info = bag_session_info(args.bag)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
     else:

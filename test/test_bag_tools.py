@@ -36,7 +36,7 @@ from stereofas_ros.bag import (
 )
 from stereofas_ros.errors import BagError, ConfigError
 from stereofas_ros.ros.launch import NodeProcess
-from stereofas_ros.session.bag_session import bag_session_info
+from stereofas_ros.session import bag_session_info
 
 TS = get_typestore(Stores.ROS2_KILTED)
 IMAGE = 'sensor_msgs/msg/Image'

@@ -8,7 +8,7 @@ from typing import Any
 
 from stereofas_ros.bag import repair_bag
 from stereofas_ros.contract import SESSION_KEY
-from stereofas_ros.session.bag_session import bag_session_info
+from stereofas_ros.session import bag_session_info
 
 
 def add_parser(sub) -> None:

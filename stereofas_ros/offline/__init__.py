@@ -70,10 +70,6 @@ from stereofas_ros.offline.report import (
     Progress,
     Report,
 )
-from stereofas_ros.offline.sessions import (
-    SessionInfo,
-    session_of,
-)
 from stereofas_ros.offline.synthetic_session import (
     record_synthetic_session,
 )
@@ -100,7 +96,6 @@ __all__ = [
     'Report',
     'SLOT_BYTES',
     'STAGES',
-    'SessionInfo',
     'camera_info_message',
     'camera_topics',
     'choose_params',
@@ -126,7 +121,6 @@ __all__ = [
     'read_extrinsics_topic',
     'record_synthetic_session',
     'resolve_calibration',
-    'session_of',
     'warm_up_workers',
     'with_header',
     'write_calibration',

@@ -13,8 +13,8 @@ import yaml
 
 from stereofas_ros.contract import SESSION_YAML
 from stereofas_ros.errors import ConfigError
-from stereofas_ros.offline.sessions import SessionInfo
 from stereofas_ros.pipeline import PipelineParams
+from stereofas_ros.session import SessionInfo
 
 STAGES = ('depth', 'align')
 

@@ -30,8 +30,8 @@ from stereofas_ros.offline.params import choose_params
 from stereofas_ros.offline.pool import FramePool, warm_up_workers
 from stereofas_ros.offline.reading import OpenedBag, open_bag, push_message
 from stereofas_ros.offline.report import Progress, Report
-from stereofas_ros.offline.sessions import SessionInfo
 from stereofas_ros.session import (
+    SessionInfo,
     SessionWriter,
 )
 

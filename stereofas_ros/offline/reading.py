@@ -16,8 +16,8 @@ from stereofas_ros.contract import (
 )
 from stereofas_ros.errors import BagError
 from stereofas_ros.offline.frames import Frame, FrameGrouper
-from stereofas_ros.offline.sessions import SessionInfo, session_of
 from stereofas_ros.offline.topics import camera_topics
+from stereofas_ros.session import SessionInfo, session_of
 
 
 @dataclass

@@ -1,6 +1,12 @@
 """Sessions: metadata, the session folder and its session.yaml, the calibration copy, and
 the SessionWriter that owns them."""
 
+from stereofas_ros.session.bag_session import (
+    SessionInfo,
+    bag_session_info,
+    session_folder,
+    session_of,
+)
 from stereofas_ros.session.calibration_copy import (
     copy_calibration,
 )
@@ -37,14 +43,18 @@ __all__ = [
     'NOTES_MAX_LEN',
     'SESSION_FORMAT',
     'SHORT_TEXT_MAX_LEN',
+    'SessionInfo',
     'SessionMetadata',
     'SessionWriter',
+    'bag_session_info',
     'copy_calibration',
     'create_session_dir',
     'load_metadata',
     'pipeline_section',
     'read_session_yaml',
+    'session_folder',
     'session_folder_name',
+    'session_of',
     'session_to_dict',
     'validate_id',
     'validate_text',

@@ -1,19 +1,66 @@
-"""A bag's session: the session metadata of a recording, from the bag's custom data
-(``stereofas.session``) and the ``session.yaml`` beside the bag folder, added to what
-:func:`~stereofas_ros.bag.bag_info` reports (``stereofas bag info``)."""
+"""A bag's session: the session folder of a recording (session.yaml, calibration/ beside the
+bag folder) and its metadata, from the bag's custom data (``stereofas.session``) or that
+session.yaml — for the offline tools (:func:`session_of`) and ``stereofas bag info``
+(:func:`bag_session_info`)."""
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from stereofas_ros.bag import bag_info
-from stereofas_ros.contract import SESSION_KEY, SESSION_YAML
+from stereofas_ros.bag import BagPlayback, bag_info
+from stereofas_ros.contract import CALIBRATION_DIR, SESSION_KEY, SESSION_YAML
 from stereofas_ros.errors import SessionError
-from stereofas_ros.session.metadata import read_session_yaml
+from stereofas_ros.session.metadata import SessionMetadata
+from stereofas_ros.session.session_file import read_session_yaml
+
+
+def session_folder(bag_path: str | os.PathLike[str]) -> Path | None:
+    """The session folder of a bag (a rosbag2 folder or a bare .mcap file): the folder beside
+    the bag folder that holds session.yaml or calibration/ (for a bare file, also its own
+    folder); None when there is none."""
+    bag = Path(bag_path)
+    folder = bag if bag.is_dir() else bag.parent
+    candidates = [folder.parent] + ([] if bag.is_dir() else [folder])
+    return next((c for c in candidates if (c / SESSION_YAML).is_file()
+                 or (c / CALIBRATION_DIR).is_dir()), None)
+
+
+@dataclass
+class SessionInfo:
+    """What is known about the session a bag belongs to."""
+
+    folder: Path | None
+    metadata: SessionMetadata | None
+    extra: dict[str, Any]
+    custom_data: dict[str, str]
+    notes: list[str] = field(default_factory=list)
+
+
+def session_of(bag: BagPlayback) -> SessionInfo:
+    """The session folder and the metadata of an open bag: the bag's custom data
+    ``stereofas.session``, else its session.yaml (problems with either become notes)."""
+    session_dir = session_folder(bag.layout.folder or bag.layout.path)
+    notes: list[str] = []
+    meta = None
+    extra: dict[str, Any] = {}
+    custom = bag.custom_data
+    if custom.get(SESSION_KEY):
+        try:
+            meta = SessionMetadata.from_yaml(custom[SESSION_KEY])
+        except SessionError as exc:
+            notes.append(f'custom data {SESSION_KEY} of {bag.path}: {exc}')
+    if session_dir is not None and (session_dir / SESSION_YAML).is_file():
+        try:
+            file_meta, extra = read_session_yaml(session_dir)
+            meta = meta or file_meta
+        except SessionError as exc:
+            notes.append(str(exc))
+    return SessionInfo(session_dir, meta, extra, custom, notes)
 
 
 def bag_session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -35,10 +82,9 @@ def bag_session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
             info['session'] = doc if isinstance(doc, dict) else None
         except yaml.YAMLError as exc:
             info['session_problem'] = f'custom data {SESSION_KEY} is not YAML: {exc}'
-    bag = Path(info['path'])
-    folder = bag if bag.is_dir() else bag.parent
-    session_yaml = folder.parent / SESSION_YAML
-    if session_yaml.is_file():
+    folder = session_folder(info['path'])
+    session_yaml = folder / SESSION_YAML if folder is not None else None
+    if session_yaml is not None and session_yaml.is_file():
         info['session_yaml'] = str(session_yaml)
         try:
             meta, extra = read_session_yaml(session_yaml)

@@ -158,7 +158,7 @@ def test_skin_blurs_the_dots_but_the_relation_holds():
     f_live = live.render(2)
     sharp_ref = live.reference_image()
     # Against the blurred pattern (what skin shows) the warp relation is exact...
-    assert _speckle_correlation(f_live, live, live._pattern_mat) > 0.95
+    assert _speckle_correlation(f_live, live, live.projector.material_pattern) > 0.95
     # ...and against the sharp reference it is visibly lower than for the hard resin mask.
     live_sharp = _speckle_correlation(f_live, live, sharp_ref)
     resin_sharp = _speckle_correlation(resin.render(2), resin, resin.reference_image())
@@ -168,7 +168,7 @@ def test_skin_blurs_the_dots_but_the_relation_holds():
 def test_reference_image_is_the_pattern_at_z0():
     cam = camera(Material.LIVE, 0.5)
     ref = cam.reference_image()
-    assert ncc(ref, cam._pattern) > 0.999
+    assert ncc(ref, cam.projector.pattern) > 0.999
     assert int(ref.max()) > 20000  # uses the 16-bit range
     # A wall at z0 has zero disparity; its speckle image is the reference pattern, whatever
     # presentation material is configured (a wall does not scatter light like skin).
@@ -482,7 +482,7 @@ def test_random_pattern_is_used_and_seeded():
     a = camera(HARD, 0.6, seed=1, scene=SceneKind.PLANE, pattern='random')
     b = camera(HARD, 0.6, seed=2, scene=SceneKind.PLANE, pattern='random')
     fa = a.render(0)
-    assert np.isfinite(a._pattern).all() and a._pattern.max() > 0.5
+    assert np.isfinite(a.projector.pattern).all() and a.projector.pattern.max() > 0.5
     assert ncc(fa.speckle, a.reference_image()) > 0.95
     assert ncc(a.reference_image(), b.reference_image()) < 0.3
     astra = camera(HARD, 0.6, seed=1, scene=SceneKind.PLANE)
@@ -531,7 +531,7 @@ def test_board_scene_through_both_cameras():
 
     rig = load_rig(default_rig_dir())
     cam = SyntheticCamera(rig, SyntheticConfig(scene=SceneKind.BOARD, board_poses=5))
-    scene = cam._board_scene
+    scene = cam.board_scene
     seen = []
     for i in range(3):
         f = cam.render(i)

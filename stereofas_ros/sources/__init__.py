@@ -1,35 +1,30 @@
 """Frame sources behind the camera driver: the synthetic camera, OpenCV devices."""
 
-from stereofas_ros.sources.base import (
-    Capture,
-    FrameSource,
-    OpenCVSource,
-    SyntheticSource,
-)
-from stereofas_ros.sources.synthetic import (
-    BACKGROUND_NIR,
-    BACKGROUND_RGB,
+from stereofas_ros.sources.base import Capture, FrameSource
+from stereofas_ros.sources.exposure import SPECKLE_GAIN
+from stereofas_ros.sources.face import (
     FACE_HALF_H,
     FACE_HALF_W,
     HEAD_DEPTH,
-    MATERIALS,
-    PATTERN_DIR,
-    SPECKLE_GAIN,
     TEX_HALF_H,
     TEX_HALF_W,
     TEX_RES,
+    face_texture,
+    material_textures,
+)
+from stereofas_ros.sources.materials import (
+    BACKGROUND_NIR,
+    BACKGROUND_RGB,
+    MATERIALS,
     WALL_ALBEDO,
     Material,
     MaterialOptics,
-    SceneKind,
-    SyntheticCamera,
-    SyntheticConfig,
-    SyntheticFrame,
-    depth_to_mm,
-    face_texture,
-    load_pattern,
-    material_textures,
 )
+from stereofas_ros.sources.opencv import OpenCVSource
+from stereofas_ros.sources.patterns import PATTERN_DIR, load_pattern
+from stereofas_ros.sources.synthetic import SyntheticCamera, SyntheticSource
+from stereofas_ros.sources.synthetic_config import SceneKind, SyntheticConfig
+from stereofas_ros.sources.synthetic_frame import SyntheticFrame, depth_to_mm
 
 __all__ = [
     'BACKGROUND_NIR',

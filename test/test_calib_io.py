@@ -348,36 +348,81 @@ def test_failed_write_of_a_new_file_leaves_nothing(tmp_path, monkeypatch):
 
 # --------------------------------------------------------------- shipped default rig
 
-def test_default_rig_is_the_papers_module_at_stream_resolution():
+# The paper's calibration as printed (DESIGN.md, "Geometry conventions"), at sensor resolution:
+# Table 2 (IR, 1280x800), Table 3 (colour, 1280x960): fu, fv, cx, cy; Table 4: R (rows; its
+# fourth column, a repeat of the first, dropped); Table 5: t in mm; Tables 6 and 7: distortion
+# in the paper's order (k1, k2, k3, p1, p2).
+PAPER_IR = (905.832, 951.283, 646.825, 384.165)
+PAPER_RGB = (905.832, 905.832, 654.887, 480.571)
+PAPER_R = np.array([[0.999995, -0.00240419, 0.00213467],
+                    [0.00239793, 0.999993, 0.00293193],
+                    [-0.0021417, -0.0029268, 0.999993]])
+PAPER_T_MM = (-9.84032, 0.00115723, -0.568239)
+PAPER_IR_DIST = (0.0, 0.0, 0.0, 0.0, 0.0)
+PAPER_RGB_DIST = (0.0595024, -0.0776618, 6.60556e-5, -0.000618483, 0.0)
+
+
+def _half(fu: float, fv: float, cx: float, cy: float) -> tuple[float, float, float, float]:
+    """Sensor to stream resolution: f' = f / 2, c' = (c + 0.5) / 2 - 0.5 (pixel centres)."""
+    return fu / 2, fv / 2, (cx + 0.5) / 2 - 0.5, (cy + 0.5) / 2 - 0.5
+
+
+def _fx_fy_cx_cy(cam: CameraModel) -> tuple[float, float, float, float]:
+    i = cam.intrinsics
+    return i.fx, i.fy, i.cx, i.cy
+
+
+def test_default_rig_is_the_papers_calibration_at_stream_resolution():
+    """config/rig/ is Tables 2-7 (issue 16): K and D at the stream resolutions and, scaled
+    back, at the sensor's; R the printed rotation made orthonormal; t in metres."""
     rig = load_rig(default_rig_dir())
     assert isinstance(rig, Rig)
     assert (rig.ir.width, rig.ir.height) == (640, 400)
     assert (rig.rgb.width, rig.rgb.height) == (640, 480)
-    # Paper's colour distortion, reordered from its (k1, k2, k3, p1, p2) to OpenCV's order.
-    assert rig.rgb.distortion.model is DistortionModel.PLUMB_BOB
-    assert rig.rgb.distortion.coeffs == (0.0595024, -0.0776618, -0.000618483, 0.0, 6.60556e-5)
-    # Table 5: t = (-9.84032, 0.00115723, -0.568239) mm, stored in metres.
-    t = rig.T_rgb_from_ir.translation
-    assert t == pytest.approx((-9.84032e-3, 1.15723e-6, -0.568239e-3), rel=1e-12, abs=0)
-    assert rig.T_rgb_from_ir.parent == 'camera_rgb_optical_frame'
-    assert rig.T_rgb_from_ir.child == 'camera_ir_optical_frame'
-    rig.T_rgb_from_ir.validate()
-    # Sensor-resolution values of config/rig/README.md, scaled by 0.5 (pixel-centre rule).
-    ir_full = Intrinsics(1120.0, 1120.0, 639.5, 399.5, 1280, 800)
-    rgb_full = Intrinsics(1040.0, 1040.0, 639.5, 479.5, 1280, 960)
-    assert rig.ir.intrinsics == ir_full.scaled(640, 400)
-    assert rig.rgb.intrinsics == rgb_full.scaled(640, 480)
-    assert (rig.ir.intrinsics.fx, rig.ir.intrinsics.cx, rig.ir.intrinsics.cy) == (
-        560.0, 319.5, 199.5)
-    assert (rig.rgb.intrinsics.fx, rig.rgb.intrinsics.cx, rig.rgb.intrinsics.cy) == (
-        520.0, 319.5, 239.5)
-    for cam in (rig.ir, rig.rgb):
-        np.testing.assert_array_equal(cam.P[:, :3], cam.K)
+    # K at the streams' 640x400 / 640x480, and at the sensor's 1280x800 / 1280x960.
+    assert _fx_fy_cx_cy(rig.ir) == pytest.approx(_half(*PAPER_IR), rel=0, abs=1e-9)
+    assert _fx_fy_cx_cy(rig.rgb) == pytest.approx(_half(*PAPER_RGB), rel=0, abs=1e-9)
+    ir_full, rgb_full = rig.ir.scaled(1280, 800), rig.rgb.scaled(1280, 960)
+    assert (ir_full.width, ir_full.height, rgb_full.width, rgb_full.height) == (
+        1280, 800, 1280, 960)
+    assert _fx_fy_cx_cy(ir_full) == pytest.approx(PAPER_IR, rel=0, abs=1e-9)
+    assert _fx_fy_cx_cy(rgb_full) == pytest.approx(PAPER_RGB, rel=0, abs=1e-9)
+    for cam in (rig.ir, rig.rgb, ir_full, rgb_full):
+        np.testing.assert_array_equal(cam.K[0, 1], 0.0)  # zero skew (Tables 2, 3)
+        np.testing.assert_allclose(cam.P[:, :3], cam.K, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(cam.P[:, 3], 0.0)
         np.testing.assert_array_equal(cam.R, np.eye(3))
+    # The print's oddities are kept as printed (and flagged in config/rig/README.md).
+    assert rig.ir.intrinsics.fy / rig.ir.intrinsics.fx == pytest.approx(1.050, abs=5e-4)
+    assert rig.rgb.intrinsics.fx == rig.ir.intrinsics.fx
+    # D: Table 6 (IR) zero; Table 7 (colour) reordered from (k1, k2, k3, p1, p2) to OpenCV's
+    # (k1, k2, p1, p2, k3); resolution-independent.
+    for cam, paper in ((rig.ir, PAPER_IR_DIST), (rig.rgb, PAPER_RGB_DIST),
+                       (ir_full, PAPER_IR_DIST), (rgb_full, PAPER_RGB_DIST)):
+        k1, k2, k3, p1, p2 = paper
+        assert cam.distortion.model is DistortionModel.PLUMB_BOB
+        assert cam.distortion.coeffs == (k1, k2, p1, p2, k3)
+    assert rig.rgb.distortion.coeffs == (0.0595024, -0.0776618, -0.000618483, 0.0, 6.60556e-5)
+    assert rig.ir.distortion.is_zero
+    # R: within 1e-5 of Table 4 (the print has 6 digits), and a rotation to 1e-12.
+    r = rig.T_rgb_from_ir.R
+    assert float(np.max(np.abs(r - PAPER_R))) < 1e-5
+    assert float(np.max(np.abs(r @ r.T - np.eye(3)))) < 1e-12
+    assert abs(float(np.linalg.det(r)) - 1.0) < 1e-12
+    rig.T_rgb_from_ir.validate(tol=1e-12)
+    # ... and the nearest rotation to the printed matrix (SVD), not just any nearby one.
+    u, _, vt = np.linalg.svd(PAPER_R)
+    np.testing.assert_allclose(r, u @ vt, rtol=0, atol=1e-15)
+    # t: Table 5 (mm), stored in metres.
+    t = rig.T_rgb_from_ir.translation
+    assert t == pytest.approx(tuple(v / 1000.0 for v in PAPER_T_MM), rel=1e-12, abs=0)
+    assert rig.T_rgb_from_ir.parent == 'camera_rgb_optical_frame'
+    assert rig.T_rgb_from_ir.child == 'camera_ir_optical_frame'
+    # The projector is not in the paper: nominal values (labelled so in the README).
     assert rig.projector.baseline_m == 0.04
     assert rig.projector.z0_m == 0.6
     assert math.isfinite(rig.projector.baseline_m)
+    assert Path(rig.projector.reference).name == 'reference.png'
 
 
 def test_default_rig_dir_is_the_source_tree_config():

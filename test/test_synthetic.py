@@ -138,7 +138,9 @@ def test_warping_the_reference_by_true_disparity_reproduces_the_speckle(distance
     f = cam.render(2)
     ref = cam.reference_image()
     assert ref.dtype == np.uint16 and ref.shape == f.speckle.shape
-    assert erode(f.face_mask, 5).sum() > 5000
+    # enough face for the correlations: 5000 px at 1 m for f = 560 px; the area goes as fx fy
+    ir = rig().ir.intrinsics
+    assert erode(f.face_mask, 5).sum() > 5000 * ir.fx * ir.fy / 560.0 ** 2
     aligned = _speckle_correlation(f, cam, ref)
     # Measured: aligned 0.997; 1.5 px off 0.06-0.19; mirrored disparity 0.25-0.32.
     assert aligned > 0.95
@@ -330,9 +332,10 @@ def test_face_mask_is_in_the_middle_at_half_a_metre():
     assert abs(u.mean() - ir.intrinsics.cx) < 0.1 * ir.width
     assert abs(v.mean() - ir.intrinsics.cy) < 0.1 * ir.height
     assert not m[0].any() and not m[-1].any() and not m[:, 0].any() and not m[:, -1].any()
-    # a ~15 cm wide face at 0.5 m with f = 560 px is ~170 px wide
+    # a ~15 cm wide face at 0.5 m is ~0.15 fx / 0.5 px wide (~136 px at the paper's fx 452.9)
     width_px = u.max() - u.min() + 1
-    assert 0.15 * 560 / 0.5 * 0.7 < width_px < 0.15 * 560 / 0.5 * 1.3
+    fx = ir.intrinsics.fx
+    assert 0.15 * fx / 0.5 * 0.7 < width_px < 0.15 * fx / 0.5 * 1.3
     assert f.face_mask_rgb.shape == f.depth_rgb.shape and f.face_mask_rgb.any()
 
 
@@ -464,9 +467,14 @@ def test_plane_scene_is_a_flat_wall_at_the_distance(distance):
     assert not f.face_mask.any()
     fb = cam.fb
     np.testing.assert_allclose(f.disparity, fb * (1 / distance - 1 / 0.6), atol=1e-4)
-    # R = I in the default rig, so the RGB camera sees the wall at Z = distance + t_z
-    tz = rig().T_rgb_from_ir.translation[2]
-    np.testing.assert_allclose(f.depth_rgb, distance + tz, rtol=1e-5)
+    # The RGB camera sees the wall Z_ir = distance along its pixel rays r (z = 1): the point
+    # s r (RGB frame) is R^T (s r - t) in the IR frame, so s = (distance + (R^T t)_z) / (R^T r)_z.
+    ext = rig().T_rgb_from_ir
+    rays = rig().rgb.pixel_rays()
+    rays_ir_z = rays[..., 0] * ext.R[0, 2] + rays[..., 1] * ext.R[1, 2] + ext.R[2, 2]
+    s = (distance + (ext.R.T @ ext.t)[2]) / rays_ir_z
+    np.testing.assert_allclose(f.depth_rgb, s, rtol=1e-6)
+    assert np.ptp(s) > 1e-3 * distance  # the rig's rotation tilts the wall in the RGB frame
     # no head motion on a wall
     np.testing.assert_array_equal(f.depth_ir, cam.render(40).depth_ir)
 

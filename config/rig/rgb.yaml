@@ -1,11 +1,12 @@
-# RGB camera at the 640x480 stream resolution. See config/rig/README.md.
+# RGB camera at the 640x480 stream resolution: the paper's Table 3 (1280x960) scaled by 0.5,
+# distortion Table 7 in OpenCV order (k1, k2, p1, p2, k3). See config/rig/README.md.
 image_width: 640
 image_height: 480
 camera_name: rgb
 camera_matrix:
   rows: 3
   cols: 3
-  data: [520.0, 0.0, 319.5, 0.0, 520.0, 239.5, 0.0, 0.0, 1.0]
+  data: [452.916, 0.0, 327.1935, 0.0, 452.916, 240.0355, 0.0, 0.0, 1.0]
 distortion_model: plumb_bob
 distortion_coefficients:
   rows: 1
@@ -18,4 +19,4 @@ rectification_matrix:
 projection_matrix:
   rows: 3
   cols: 4
-  data: [520.0, 0.0, 319.5, 0.0, 0.0, 520.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0]
+  data: [452.916, 0.0, 327.1935, 0.0, 0.0, 452.916, 240.0355, 0.0, 0.0, 0.0, 1.0, 0.0]

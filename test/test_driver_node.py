@@ -16,6 +16,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
 
 from stereofas_ros.camera import Intrinsics, default_rig_dir, load_camera_model, load_rig
+from stereofas_ros.errors import DeviceError
 from stereofas_ros.nodes.camera_driver import CameraDriver
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
@@ -178,6 +179,127 @@ def test_live_parameters_are_checked(ros_context, spinner, tmp_path):
     res = driver.set_parameters([Parameter('synthetic.material', value='replay')])[0]
     assert res.successful
     assert driver.source.camera.config.material.value == 'replay'
+
+
+class RecordingSource:
+    """A frame source that records its life in a shared event list."""
+
+    def __init__(self, events: list[str], name: str) -> None:
+        self.events, self.name = events, name
+        self.open = True
+
+    def grab(self, index: int):
+        raise DeviceError('expected no grab in this test')
+
+    def close(self) -> None:
+        assert self.open, f'{self.name} closed twice'
+        self.open = False
+        self.events.append(f'close {self.name}')
+
+
+def recording_factory(driver: CameraDriver, events: list[str], fail: int = 0):
+    """A stand-in for the driver's source factory: records each open with the fps it was
+    asked for; the first ``fail`` opens raise DeviceError (a device that will not open)."""
+    calls = []
+
+    def make():
+        calls.append(1)
+        name = f'fps={driver.p["fps"]:g}'
+        if len(calls) <= fail:
+            events.append(f'open {name} failed')
+            raise DeviceError(f'expected an openable video device, got none ({name})')
+        for e in events:  # the device must be free: every earlier source closed
+            if e.startswith('open ') and not e.endswith('failed'):
+                assert f'close {e[5:]}' in events, (events, name)
+        events.append(f'open {name}')
+        return RecordingSource(events, name)
+
+    return make
+
+
+def _driver_with_recording_source(ros_context, tmp_path, fail: int = 0):
+    driver = make_driver(ros_context, tmp_path, fps=30.0)
+    driver.source.close()
+    events: list[str] = ['open fps=30']
+    driver.source = RecordingSource(events, 'fps=30')
+    driver._make_source = recording_factory(driver, events, fail)  # instance attribute
+    return driver, events
+
+
+def test_fps_change_closes_the_old_source_before_opening_the_new(ros_context, tmp_path):
+    driver, events = _driver_with_recording_source(ros_context, tmp_path)
+    try:
+        res = driver.set_parameters([Parameter('fps', value=15.0)])[0]
+        assert res.successful, res.reason
+        assert events == ['open fps=30', 'close fps=30', 'open fps=15']
+        assert driver.source.name == 'fps=15' and driver.source.open
+        assert driver.timer.timer_period_ns == pytest.approx(1e9 / 15.0)
+    finally:
+        driver.destroy_node()
+
+
+def test_fps_change_that_cannot_open_the_source_says_so_and_keeps_a_clear_state(
+        ros_context, tmp_path):
+    # The new settings fail, the previous ones reopen: the change is refused with the reason,
+    # and the driver runs on as before.
+    driver, events = _driver_with_recording_source(ros_context, tmp_path, fail=1)
+    try:
+        res = driver.set_parameters([Parameter('fps', value=15.0)])[0]
+        assert not res.successful
+        assert 'could not open' in res.reason and 'previous settings are in use' in res.reason
+        assert events == ['open fps=30', 'close fps=30', 'open fps=15 failed', 'open fps=30']
+        assert driver.source.open and driver.p['fps'] == 30.0
+        assert driver.get_parameter('fps').value == 30.0
+        assert driver.timer.timer_period_ns == pytest.approx(1e9 / 30.0)
+    finally:
+        driver.destroy_node()
+    # Neither opens: no source, said so on every tick, until a later change reopens one.
+    driver, events = _driver_with_recording_source(ros_context, tmp_path, fail=2)
+    try:
+        res = driver.set_parameters([Parameter('fps', value=15.0)])[0]
+        assert not res.successful and 'no frames until' in res.reason
+        assert events[-2:] == ['open fps=15 failed', 'open fps=30 failed']
+        assert driver.source is None and 'previous settings failed' in driver.source_error
+        errors = driver.errors
+        driver._on_timer()  # a tick without a source: counted, no exception
+        assert driver.errors == errors + 1
+        res = driver.set_parameters([Parameter('fps', value=15.0)])[0]
+        assert res.successful, res.reason
+        assert driver.source.name == 'fps=15' and driver.source_error == ''
+    finally:
+        driver.destroy_node()
+
+
+def test_fps_change_keeps_the_synthetic_motion_continuous(ros_context, tmp_path):
+    """The head-motion time is frame index / fps (+ an offset): after 10 s at 30 fps, a
+    change to 10 fps must not jump the motion to 30 s. The frames just before and after the
+    change lie one frame period apart in motion time, and so do their poses."""
+    driver = make_driver(ros_context, tmp_path, fps=30.0)  # not spun: the index is ours
+    try:
+        driver.index = 300  # 300 frames captured; frame 300 is due next
+        before = driver.source.camera
+        t_last = before.config.time_s(299)
+        assert t_last == pytest.approx(299 / 30.0)
+        res = driver.set_parameters([Parameter('fps', value=10.0)])[0]
+        assert res.successful, res.reason
+        after = driver.source.camera
+        assert after is not before and after.config.fps == 10.0
+        t_next = after.config.time_s(300)
+        assert 0.0 < t_next - t_last <= 1.0 / 10.0 + 1e-9
+        assert t_next == pytest.approx(before.config.time_s(300), abs=1e-9)
+        assert after.config.time_s(301) - t_next == pytest.approx(1.0 / 10.0)
+        # the pose moves by what one frame period allows, not by a 20 s jump
+        p0, p1 = before.pose(299), after.pose(300)
+        assert abs(p1.a0 - p0.a0) < 0.012 * 2 * np.pi * 0.23 / 30.0 + 1e-9
+        assert abs(p1.zc - p0.zc) < 0.005 * 2 * np.pi * 0.11 / 30.0 + 1e-9
+        naive = type(after.config)(fps=10.0).time_s(300)
+        assert naive - t_last > 20.0  # what index / fps alone would give
+        # a later change of something else keeps the same clock
+        assert driver.set_parameters([Parameter('synthetic.distance_m', value=0.6)])[
+            0].successful
+        assert driver.source.camera.config.time_s(300) == pytest.approx(t_next, abs=1e-12)
+    finally:
+        driver.destroy_node()
 
 
 def test_driver_as_a_separate_process(ros_context, spinner, tmp_path):

@@ -222,6 +222,21 @@ def test_different_index_moves_the_head():
     assert not np.array_equal(a.face_mask, b.face_mask)
 
 
+def test_time_offset_moves_the_motion_clock():
+    """Frame i is at time_offset_s + i / fps: an offset of 10 frame periods shows, at frame
+    5, the pose of frame 15 without an offset (what the driver uses across an fps change)."""
+    plain = camera(Material.LIVE, 0.5, seed=3)
+    shifted = SyntheticCamera(rig(), SyntheticConfig(material=Material.LIVE, distance_m=0.5,
+                                                     seed=3, time_offset_s=10 / 30.0))
+    assert shifted.config.time_s(5) == pytest.approx(plain.config.time_s(15))
+    a, b = shifted.render(5), plain.render(15)
+    assert a.time_s == pytest.approx(b.time_s)
+    p, q = shifted.pose(5), plain.pose(15)
+    for k in ('a0', 'b0', 'zc', 'roll', 'yaw'):
+        assert getattr(p, k) == pytest.approx(getattr(q, k), abs=1e-12), k
+    np.testing.assert_allclose(a.depth_ir, b.depth_ir, atol=1e-6)
+
+
 def test_different_seed_changes_only_the_noise():
     a = camera(Material.LIVE, 0.5, seed=1).render(6)
     b = camera(Material.LIVE, 0.5, seed=2).render(6)
@@ -448,6 +463,7 @@ def test_every_material_renders_finite_images(material):
     {'distance_m': 0.1}, {'distance_m': 6.0}, {'distance_m': float('nan')},
     {'distance_m': -0.5}, {'fps': 0.0}, {'fps': -30.0}, {'fps': 5000.0},
     {'fps': float('nan')}, {'background_m': 0.55}, {'noise_dn': -1.0},
+    {'time_offset_s': float('nan')}, {'time_offset_s': float('inf')},
 ])
 def test_config_validate_rejects(kw):
     SyntheticConfig().validate()

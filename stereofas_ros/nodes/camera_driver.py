@@ -132,7 +132,13 @@ class CameraDriver(Node):
         # The synthetic camera renders with the rig it was built with (the "physical" module);
         # calibrations pushed later change what is published, as with a real sensor.
         self.rig = replace(rig, rgb=self.models['rgb'], ir=self.models['ir'])
-        self.source = self._make_source()
+        # Synthetic head-motion time of frame 0; moved on an fps change so that the motion
+        # stays continuous (frame i is at motion_offset_s + i / fps).
+        self.motion_offset_s = 0.0
+        # None while no source is open (a reopen after a live change failed): source_error
+        # says why, and every tick reports it until a parameter change reopens one.
+        self.source: FrameSource | None = self._make_source()
+        self.source_error = ''
         self.index = 0
         self.errors = 0
         qos = make_qos(self.p['qos.reliability'], self.p['qos.depth'])
@@ -179,6 +185,7 @@ class CameraDriver(Node):
             seed=int(self.p['synthetic.seed']),
             fps=float(self.p['fps']),
             motion=bool(self.p['synthetic.motion']),
+            time_offset_s=self.motion_offset_s,
             pattern=self.p['synthetic.pattern'],
             board=self.p['synthetic.board'],
             board_cols=int(self.p['synthetic.board_cols']),
@@ -201,6 +208,12 @@ class CameraDriver(Node):
     # -- callbacks ------------------------------------------------------------------------
 
     def _on_timer(self) -> None:
+        if self.source is None:
+            self.errors += 1
+            self.get_logger().error(
+                f'no frame: no source is open ({self.source_error}); set fps or a synthetic.*'
+                ' parameter to reopen it', throttle_duration_sec=2.0)
+            return
         try:
             cap = self.source.grab(self.index)
         except StereofasError as exc:
@@ -260,20 +273,12 @@ class CameraDriver(Node):
             result.reason = 'synthetic.* parameters apply to the synthetic source only'
             return result
         new = {**self.p, **changed}
-        try:
-            if any(k in changed for k in LIVE_SYNTHETIC) or 'fps' in changed:
-                old, self.p = self.p, new
-                try:
-                    source = self._make_source()
-                except StereofasError:
-                    self.p = old
-                    raise
-                self.source.close()
-                self.source = source
-        except StereofasError as exc:
-            result.successful = False
-            result.reason = str(exc)
-            return result
+        if any(k in changed for k in LIVE_SYNTHETIC) or 'fps' in changed:
+            reason = self._reopen_source(new)
+            if reason:
+                result.successful = False
+                result.reason = reason
+                return result
         self.p = new
         if 'fps' in changed:
             self.timer.cancel()
@@ -281,8 +286,42 @@ class CameraDriver(Node):
             self.timer = self.create_timer(1.0 / float(new['fps']), self._on_timer)
         return result
 
+    def _reopen_source(self, new: dict) -> str:
+        """Close the source, then open one with the parameters ``new`` (a device must be
+        released before it is opened again). Returns '' on success, else why it failed: then
+        the previous parameters' source is reopened, or, if that fails too, the driver runs
+        without a source (``self.source`` None, ``self.source_error`` set) until a later
+        change reopens one."""
+        old_p, old_offset = self.p, self.motion_offset_s
+        if float(new['fps']) != float(old_p['fps']):
+            # Keep the motion time of the frame due next: offset + i / fps is unchanged at i.
+            self.motion_offset_s = old_offset + self.index * (
+                1.0 / float(old_p['fps']) - 1.0 / float(new['fps']))
+        if self.source is not None:
+            self.source.close()
+        self.source = None
+        self.p = new
+        try:
+            self.source = self._make_source()
+            self.source_error = ''
+            return ''
+        except StereofasError as exc:
+            reason = f'could not open the {new["source"]} source with the new parameters: {exc}'
+        self.p, self.motion_offset_s = old_p, old_offset
+        try:
+            self.source = self._make_source()
+            self.source_error = ''
+            reason += '; the previous settings are in use again'
+        except StereofasError as exc:
+            self.source_error = f'reopening with the previous settings failed: {exc}'
+            reason += f'; {self.source_error}; no frames until a parameter change reopens it'
+        self.get_logger().error(reason)
+        return reason
+
     def close(self) -> None:
-        self.source.close()
+        if self.source is not None:
+            self.source.close()
+            self.source = None
 
 
 def _ir_pixels(img: np.ndarray, encoding: str) -> np.ndarray:

@@ -9,7 +9,8 @@ import numpy as np
 
 @dataclass
 class SyntheticFrame:
-    """One capture. Images share the capture instant ``time_s`` (index / fps)."""
+    """One capture. Images share the capture instant ``time_s`` (s, see
+    ``SyntheticConfig.time_s``)."""
 
     index: int
     time_s: float

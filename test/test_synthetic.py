@@ -138,7 +138,9 @@ def test_warping_the_reference_by_true_disparity_reproduces_the_speckle(distance
     f = cam.render(2)
     ref = cam.reference_image()
     assert ref.dtype == np.uint16 and ref.shape == f.speckle.shape
-    assert erode(f.face_mask, 5).sum() > 5000
+    # enough face for the correlations: 5000 px at 1 m for f = 560 px; the area goes as fx fy
+    ir = rig().ir.intrinsics
+    assert erode(f.face_mask, 5).sum() > 5000 * ir.fx * ir.fy / 560.0 ** 2
     aligned = _speckle_correlation(f, cam, ref)
     # Measured: aligned 0.997; 1.5 px off 0.06-0.19; mirrored disparity 0.25-0.32.
     assert aligned > 0.95
@@ -158,7 +160,7 @@ def test_skin_blurs_the_dots_but_the_relation_holds():
     f_live = live.render(2)
     sharp_ref = live.reference_image()
     # Against the blurred pattern (what skin shows) the warp relation is exact...
-    assert _speckle_correlation(f_live, live, live._pattern_mat) > 0.95
+    assert _speckle_correlation(f_live, live, live.projector.material_pattern) > 0.95
     # ...and against the sharp reference it is visibly lower than for the hard resin mask.
     live_sharp = _speckle_correlation(f_live, live, sharp_ref)
     resin_sharp = _speckle_correlation(resin.render(2), resin, resin.reference_image())
@@ -168,7 +170,7 @@ def test_skin_blurs_the_dots_but_the_relation_holds():
 def test_reference_image_is_the_pattern_at_z0():
     cam = camera(Material.LIVE, 0.5)
     ref = cam.reference_image()
-    assert ncc(ref, cam._pattern) > 0.999
+    assert ncc(ref, cam.projector.pattern) > 0.999
     assert int(ref.max()) > 20000  # uses the 16-bit range
     # A wall at z0 has zero disparity; its speckle image is the reference pattern, whatever
     # presentation material is configured (a wall does not scatter light like skin).
@@ -218,6 +220,21 @@ def test_different_index_moves_the_head():
     both = a.face_mask & b.face_mask
     assert float(np.max(np.abs(a.depth_ir[both] - b.depth_ir[both]))) > 1e-3
     assert not np.array_equal(a.face_mask, b.face_mask)
+
+
+def test_time_offset_moves_the_motion_clock():
+    """Frame i is at time_offset_s + i / fps: an offset of 10 frame periods shows, at frame
+    5, the pose of frame 15 without an offset (what the driver uses across an fps change)."""
+    plain = camera(Material.LIVE, 0.5, seed=3)
+    shifted = SyntheticCamera(rig(), SyntheticConfig(material=Material.LIVE, distance_m=0.5,
+                                                     seed=3, time_offset_s=10 / 30.0))
+    assert shifted.config.time_s(5) == pytest.approx(plain.config.time_s(15))
+    a, b = shifted.render(5), plain.render(15)
+    assert a.time_s == pytest.approx(b.time_s)
+    p, q = shifted.pose(5), plain.pose(15)
+    for k in ('a0', 'b0', 'zc', 'roll', 'yaw'):
+        assert getattr(p, k) == pytest.approx(getattr(q, k), abs=1e-12), k
+    np.testing.assert_allclose(a.depth_ir, b.depth_ir, atol=1e-6)
 
 
 def test_different_seed_changes_only_the_noise():
@@ -330,9 +347,10 @@ def test_face_mask_is_in_the_middle_at_half_a_metre():
     assert abs(u.mean() - ir.intrinsics.cx) < 0.1 * ir.width
     assert abs(v.mean() - ir.intrinsics.cy) < 0.1 * ir.height
     assert not m[0].any() and not m[-1].any() and not m[:, 0].any() and not m[:, -1].any()
-    # a ~15 cm wide face at 0.5 m with f = 560 px is ~170 px wide
+    # a ~15 cm wide face at 0.5 m is ~0.15 fx / 0.5 px wide (~136 px at the paper's fx 452.9)
     width_px = u.max() - u.min() + 1
-    assert 0.15 * 560 / 0.5 * 0.7 < width_px < 0.15 * 560 / 0.5 * 1.3
+    fx = ir.intrinsics.fx
+    assert 0.15 * fx / 0.5 * 0.7 < width_px < 0.15 * fx / 0.5 * 1.3
     assert f.face_mask_rgb.shape == f.depth_rgb.shape and f.face_mask_rgb.any()
 
 
@@ -445,6 +463,7 @@ def test_every_material_renders_finite_images(material):
     {'distance_m': 0.1}, {'distance_m': 6.0}, {'distance_m': float('nan')},
     {'distance_m': -0.5}, {'fps': 0.0}, {'fps': -30.0}, {'fps': 5000.0},
     {'fps': float('nan')}, {'background_m': 0.55}, {'noise_dn': -1.0},
+    {'time_offset_s': float('nan')}, {'time_offset_s': float('inf')},
 ])
 def test_config_validate_rejects(kw):
     SyntheticConfig().validate()
@@ -464,9 +483,14 @@ def test_plane_scene_is_a_flat_wall_at_the_distance(distance):
     assert not f.face_mask.any()
     fb = cam.fb
     np.testing.assert_allclose(f.disparity, fb * (1 / distance - 1 / 0.6), atol=1e-4)
-    # R = I in the default rig, so the RGB camera sees the wall at Z = distance + t_z
-    tz = rig().T_rgb_from_ir.translation[2]
-    np.testing.assert_allclose(f.depth_rgb, distance + tz, rtol=1e-5)
+    # The RGB camera sees the wall Z_ir = distance along its pixel rays r (z = 1): the point
+    # s r (RGB frame) is R^T (s r - t) in the IR frame, so s = (distance + (R^T t)_z) / (R^T r)_z.
+    ext = rig().T_rgb_from_ir
+    rays = rig().rgb.pixel_rays()
+    rays_ir_z = rays[..., 0] * ext.R[0, 2] + rays[..., 1] * ext.R[1, 2] + ext.R[2, 2]
+    s = (distance + (ext.R.T @ ext.t)[2]) / rays_ir_z
+    np.testing.assert_allclose(f.depth_rgb, s, rtol=1e-6)
+    assert np.ptp(s) > 1e-3 * distance  # the rig's rotation tilts the wall in the RGB frame
     # no head motion on a wall
     np.testing.assert_array_equal(f.depth_ir, cam.render(40).depth_ir)
 
@@ -482,7 +506,7 @@ def test_random_pattern_is_used_and_seeded():
     a = camera(HARD, 0.6, seed=1, scene=SceneKind.PLANE, pattern='random')
     b = camera(HARD, 0.6, seed=2, scene=SceneKind.PLANE, pattern='random')
     fa = a.render(0)
-    assert np.isfinite(a._pattern).all() and a._pattern.max() > 0.5
+    assert np.isfinite(a.projector.pattern).all() and a.projector.pattern.max() > 0.5
     assert ncc(fa.speckle, a.reference_image()) > 0.95
     assert ncc(a.reference_image(), b.reference_image()) < 0.3
     astra = camera(HARD, 0.6, seed=1, scene=SceneKind.PLANE)
@@ -531,7 +555,7 @@ def test_board_scene_through_both_cameras():
 
     rig = load_rig(default_rig_dir())
     cam = SyntheticCamera(rig, SyntheticConfig(scene=SceneKind.BOARD, board_poses=5))
-    scene = cam._board_scene
+    scene = cam.board_scene
     seen = []
     for i in range(3):
         f = cam.render(i)

@@ -1,29 +1,35 @@
 """Speckle depth: the monocular matcher against a reference at z0, binocular depth, projector
-and depth calibration."""
+and depth calibration.
 
-from stereofas_ros.depth.matcher import (
-    PREFILTERS,
-    BinocularDepth,
-    DepthResult,
-    MatcherConfig,
-    PreparedImage,
-    ProjectorCalibration,
-    SpeckleDepth,
-    as_float_dn,
-    build_reference,
-    calibrate_projector,
+Modules: geometry (depth <-> disparity, millimetres), config (MatcherConfig), matcher
+(match_disparity, SpeckleDepth, BinocularDepth, DepthResult) and the matcher's stages:
+prefilter (normalisation, PreparedImage), coarse (the StereoBM seed), refine (Lucas-Kanade
+and propagation; warp: the reference warps), filters (ordering test, speckle filter, depth
+edges), bands (threads), scratch (per-thread work arrays); reference (the reference PNG),
+projector_calibration (f b and z0 from walls at known distances).
+"""
+
+from stereofas_ros.depth.config import PREFILTERS, MatcherConfig
+from stereofas_ros.depth.geometry import (
     depth_from_disparity,
     depth_from_disparity_binocular,
     depth_to_mm,
     disparity_from_depth,
-    load_reference_png,
-    match_disparity,
-    measure_plane_disparity,
-    prefilter,
-    prepare_image,
-    save_projector_calibration,
-    save_reference_png,
 )
+from stereofas_ros.depth.matcher import (
+    BinocularDepth,
+    DepthResult,
+    SpeckleDepth,
+    match_disparity,
+)
+from stereofas_ros.depth.prefilter import PreparedImage, as_float_dn, prefilter, prepare_image
+from stereofas_ros.depth.projector_calibration import (
+    ProjectorCalibration,
+    calibrate_projector,
+    measure_plane_disparity,
+    save_projector_calibration,
+)
+from stereofas_ros.depth.reference import build_reference, load_reference_png, save_reference_png
 
 __all__ = [
     'BinocularDepth',

@@ -289,6 +289,22 @@ def test_depth_disparity_round_trip():
         depth_from_disparity(1.0, 560.0, 0.0, 0.6)
 
 
+def test_depth_from_disparity_float32_path():
+    """The matcher's path (float32 into ``out``, millimetres) agrees with the float64 one to
+    float32 rounding, and gives 0 where there is no positive finite depth."""
+    d = np.array([[-20.0, -5.0, 0.0, 5.0, 40.0, np.nan, np.inf, -22.4 / 0.6 - 1]], np.float32)
+    out = np.empty_like(d)
+    z = depth_from_disparity(d, 560.0, 0.04, 0.6, scale=1000.0, out=out)
+    assert z is out and z.dtype == np.float32
+    ref = depth_from_disparity(d, 560.0, 0.04, 0.6) * 1000.0
+    np.testing.assert_allclose(z, ref, rtol=2e-6)
+    np.testing.assert_array_equal(z[0, 5:], [0.0, 0.0, 0.0])
+    with pytest.raises(ImageFormatError, match='expected a float32 disparity'):
+        depth_from_disparity(d.astype(np.float64), 560.0, 0.04, 0.6, out=out)
+    with pytest.raises(ImageFormatError, match='expected a float32 disparity'):
+        depth_from_disparity(d, 560.0, 0.04, 0.6, out=out[:, :3])
+
+
 # ------------------------------------------------------------------------- bad inputs
 
 @pytest.fixture(scope='module')

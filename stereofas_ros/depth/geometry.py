@@ -11,23 +11,49 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
-from stereofas_ros.errors import ConfigError
+from stereofas_ros.depth.scratch import const_array
+from stereofas_ros.errors import ConfigError, ImageFormatError
 
 
-def depth_from_disparity(d: np.ndarray | float, fx: float, baseline_m: float, z0_m: float
-                         ) -> np.ndarray:
+def depth_from_disparity(d: np.ndarray | float, fx: float, baseline_m: float, z0_m: float, *,
+                         scale: float = 1.0, out: np.ndarray | None = None) -> np.ndarray:
     """Monocular speckle depth: ``z = z0 / (1 + z0 d / (f b))``.
 
     d: disparity in pixels (any shape, float; NaN = invalid). Returns float64 metres of the
-    same shape, 0 where d is NaN/inf or the formula gives no positive finite depth.
+    same shape (times ``scale``: 1000 gives millimetres), 0 where d is NaN/inf or the formula
+    gives no positive finite depth.
+
+    out: a float32 array of the shape of d, itself a float32 array: the depth is computed in
+    float32 into ``out`` and returned, as ``z0 scale / (d (z0 / (f b)) + 1)`` with OpenCV (a
+    fused multiply-add and a division per pixel, 0 where not positive and finite): the
+    matcher's per-frame path, which a float64 round trip would slow down.
     """
     check_geometry(fx, baseline_m, z0_m)
+    if out is not None:
+        return _depth_float32(d, fx * baseline_m, z0_m, scale, out)
     d = np.asarray(d, dtype=np.float64)
     with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
-        z = z0_m / (1.0 + z0_m * d / (fx * baseline_m))
+        z = z0_m * scale / (1.0 + z0_m * d / (fx * baseline_m))
     return np.where(np.isfinite(z) & (z > 0.0), z, 0.0)
+
+
+def _depth_float32(d: np.ndarray | float, fb: float, z0_m: float, scale: float,
+                   out: np.ndarray) -> np.ndarray:
+    """The float32 path of :func:`depth_from_disparity` (fb = f b)."""
+    if not (isinstance(d, np.ndarray) and d.dtype == np.float32 and out.dtype == np.float32
+            and out.shape == d.shape):
+        got = f'{d.dtype} {d.shape}' if isinstance(d, np.ndarray) else type(d).__name__
+        raise ImageFormatError(
+            f'expected a float32 disparity and a float32 out of its shape, got {got} and'
+            f' {out.dtype} {out.shape}'
+        )
+    t = cv2.scaleAdd(d, z0_m / fb, const_array(d.shape, np.float32, 1.0), dst=out)
+    z = cv2.divide(z0_m * scale, t, dst=t)
+    np.copyto(z, np.float32(0.0), where=~((z > 0.0) & (z < np.inf)))
+    return z
 
 
 def disparity_from_depth(z_m: np.ndarray | float, fx: float, baseline_m: float, z0_m: float

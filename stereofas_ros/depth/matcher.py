@@ -62,6 +62,7 @@ from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.filters import filter_half
 from stereofas_ros.depth.geometry import (
     check_geometry,
+    depth_from_disparity,
     depth_from_disparity_binocular,
     depth_to_mm,
 )
@@ -230,12 +231,11 @@ class SpeckleDepth:
         dh, ok = _match_half(speckle, self._ref, c, fb < 0, (ends[0], ends[1]))
         shape = self._ref.shape
         valid = _full_mask(ok, shape)
-        # z = z0 / (1 + z0 d / (f b)) in millimetres, on the half-resolution grid (z is
-        # smooth in d: up-sampling z or d first differs by ~0.01 mm)
+        # z in millimetres, on the half-resolution grid (z is smooth in d: up-sampling z or
+        # d first differs by ~0.01 mm); positive and finite: d is in range or a fill
         ws = thread_scratch()
-        t = cv2.scaleAdd(dh, z0 / fb, const_array(dh.shape, np.float32, 1.0),
-                         dst=ws('rb_t', dh.shape))
-        z_mm = cv2.divide(z0 * 1000.0, t, dst=t)  # finite: d is in range or a fill
+        z_mm = depth_from_disparity(dh, self.fx, self.projector.baseline_m, z0, scale=1000.0,
+                                    out=ws('rb_t', dh.shape))
         z_full = cv2.pyrUp(z_mm, dstsize=(shape[1], shape[0]), dst=ws('pf_x', shape))  # free
         depth_mm = cv2.multiply(z_full, as_mask(valid), dtype=cv2.CV_16U)
         return DepthResult(depth_mm, None, valid, disparity_half=dh.copy())

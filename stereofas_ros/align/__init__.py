@@ -1,21 +1,23 @@
-"""Depth-to-colour alignment (D2C, the paper's equation 11), the RGB+IR image, point clouds."""
+"""Depth-to-colour alignment (D2C, the paper's equation 11), the RGB+IR image, point clouds.
 
-from stereofas_ros.align.d2c import (
+Modules: d2c (DepthToColor, Alignment, D2COptions), projection (rays and the RGB
+projection it precomputes), holes (upsampling-hole footprints, small-hole fill), images
+(register_image, make_rgbi), cloud (point_cloud, pack_point_cloud), frame (align_frame,
+AlignedFrame).
+"""
+
+from stereofas_ros.align.cloud import (
     CLOUD_DTYPE,
     POINT_FIELDS,
     POINT_STEP,
-    AlignedFrame,
-    Alignment,
-    D2COptions,
-    DepthToColor,
     PointFieldSpec,
-    align_frame,
-    make_rgbi,
     pack_point_cloud,
     pack_rgb,
     point_cloud,
-    register_image,
 )
+from stereofas_ros.align.d2c import Alignment, D2COptions, DepthToColor
+from stereofas_ros.align.frame import AlignedFrame, align_frame
+from stereofas_ros.align.images import make_rgbi, register_image
 
 __all__ = [
     'AlignedFrame',

@@ -143,17 +143,21 @@ def test_registered_ir_matches_ir_rendered_in_rgb(scene):
 def reference_alignment(ir, rgb, ext, us, vs, z_mm):
     """A float64 reference of eq. (11) with the camera module's project / unproject and a
     z-buffer in Python: {(row, col): (z_mm, source)} and the set of pixels to ignore (a point
-    within 1e-3 px of a rounding tie could land on either side)."""
+    within 1e-3 px of a rounding tie could land on either side, and one whose depth is within
+    1e-3 mm of a rounding tie could round either way in float32: with a rotation, depths have
+    every fractional part)."""
     pts = ext.apply(ir.unproject(np.stack([us, vs], -1).astype(np.float64), z_mm / 1000.0))
     uv = rgb.project(pts)
-    z = np.floor(pts[:, 2] * 1000.0 + 0.5).astype(np.int64)
+    z_exact = pts[:, 2] * 1000.0
+    z = np.floor(z_exact + 0.5).astype(np.int64)
+    depth_tie = np.abs(z_exact - np.floor(z_exact) - 0.5) < 1e-3
     src = vs * ir.width + us
     best: dict[tuple[int, int], tuple[int, int]] = {}
     ignore = set()
-    for (u, v), zz, s in zip(uv, z, src, strict=True):
+    for (u, v), zz, s, tie in zip(uv, z, src, depth_tie, strict=True):
         cells = {(int(np.floor(v + dv + 0.5)), int(np.floor(u + du + 0.5)))
                  for du in (-1e-3, 1e-3) for dv in (-1e-3, 1e-3)}
-        if len(cells) > 1:
+        if len(cells) > 1 or tie:
             ignore |= cells
         r, c = int(np.floor(v + 0.5)), int(np.floor(u + 0.5))
         if 0 <= r < rgb.height and 0 <= c < rgb.width:
@@ -211,16 +215,21 @@ def test_nearest_wins_where_two_depth_pixels_land_on_one_rgb_pixel():
 def test_agrees_with_cv2_register_depth(scene, fill):
     """cv2.registerDepth assumes an undistorted depth image, so the IR model here has no
     distortion (the RGB one has the paper's). With depthDilation=False cv2 keeps direct hits
-    only; ours with or without the footprint fill has the same direct hits, and in the default
-    rig (RGB coarser than depth) no footprint reaches beyond its own direct hit."""
+    only; ours with or without the footprint fill has the same direct hits. (On the paper's
+    rig the RGB camera is not coarser than the IR one everywhere — equal fx — so the fill
+    also covers ~1 % of the image that no depth pixel hits directly: cv2 leaves those empty.)"""
     rig = pinhole_rig()
     d = frame(scene, pinhole=True).depth_ir_mm
+    direct = aligner(pinhole=True, fill=False).align_depth(d)
     ours = aligner(pinhole=True, fill=fill).align_depth(d)
     ref = cv2_register(rig, d, dilation=False)
-    n, within = agree_mm(ours, ref)
+    np.testing.assert_array_equal(ours[direct > 0], direct[direct > 0])
+    n, within = agree_mm(direct, ref)
     assert n > 0.7 * ours.size
     assert within >= 0.999, within
-    assert np.mean((ours > 0) == (ref > 0)) >= 0.999
+    assert np.mean((direct > 0) == (ref > 0)) >= 0.999
+    if not fill:
+        assert np.array_equal(ours, direct)
 
 
 def test_agrees_with_cv2_on_undistorted_depth():
@@ -307,12 +316,28 @@ def test_d435_like_upsampling_has_no_lattice_of_holes(tilt_deg, dist_mm):
     assert not np.any((a.depth_mm > 0) & ~grown)
 
 
-def test_default_rig_needs_no_footprints():
-    """RGB coarser than depth (f 520 vs 560): no footprint can reach beyond its direct hit, so
-    the footprint pass is skipped and fill on / off give identical output."""
-    assert aligner().footprint_fraction == 0.0
+def test_rgb_coarser_than_depth_needs_no_footprints():
+    """RGB coarser than depth (f 520 vs 560, the module's nominal numbers): no footprint can
+    reach beyond its direct hit, so the footprint pass is skipped and fill on / off give
+    identical output."""
+    rig = default_rig()
+    ir = CameraModel(Intrinsics(560.0, 560.0, 319.5, 199.5, 640, 400), name='ir')
+    rgb = replace(rig.rgb, intrinsics=Intrinsics(520.0, 520.0, 319.5, 239.5, 640, 480))
+    ext = Extrinsics.create(np.eye(3), rig.T_rgb_from_ir.t)
+    on, off = DepthToColor(ir, rgb, ext), DepthToColor(ir, rgb, ext, NO_FILL)
+    assert on.footprint_fraction == 0.0
+    d = SyntheticCamera(Rig(ir, rgb, ext, rig.projector), SCENES['live_0.3m']).render(5)
+    np.testing.assert_array_equal(on.align_depth(d.depth_ir_mm), off.align_depth(d.depth_ir_mm))
+
+
+def test_the_paper_rig_needs_footprints_where_rgb_is_as_fine_as_depth():
+    """The paper's rig: equal fx (Table 3 repeats Table 2's fu), so some RGB pixels between
+    direct hits are covered by footprints only; the fill adds them and keeps every direct hit."""
+    assert aligner().footprint_fraction > 0.0
     d = frame('live_0.3m').depth_ir_mm
-    np.testing.assert_array_equal(aligner().align_depth(d), aligner(fill=False).align_depth(d))
+    on, off = aligner().align_depth(d), aligner(fill=False).align_depth(d)
+    np.testing.assert_array_equal(on[off > 0], off[off > 0])
+    assert 0.0 < np.mean((on > 0) & (off == 0)) < 0.05
 
 
 def test_real_holes_stay_unless_hole_filling_is_on():

@@ -16,6 +16,7 @@ NODES = [
     'calibration_service',
     'session_recorder',
     'bag_replay',
+    'acquisition',
 ]
 # Only the nodes that exist get entry points; later issues add the others.
 AVAILABLE = [n for n in NODES if glob(f'{PACKAGE}/nodes/{n}.py')]
@@ -40,7 +41,7 @@ setup(
         # ROS 2 "kilted" from PyPI wheels, for machines without a system ROS 2.
         'ros': [
             'ros-rclpy', 'ros-sensor-msgs', 'ros-std-srvs', 'ros-geometry-msgs',
-            'ros-rosgraph-msgs', 'ros-rmw-fastrtps-cpp',
+            'ros-rosgraph-msgs', 'ros-rmw-fastrtps-cpp', 'ros-diagnostic-msgs',
         ],
     },
     zip_safe=True,

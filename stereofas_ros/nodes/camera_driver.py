@@ -12,7 +12,6 @@ import os
 from dataclasses import replace
 from pathlib import Path
 
-import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -27,6 +26,7 @@ from stereofas_ros.camera import (
     save_camera_model,
 )
 from stereofas_ros.errors import CalibrationError, StereofasError
+from stereofas_ros.pipeline import ir_pixels
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
     model_from_camera_info,
@@ -82,6 +82,9 @@ SPECS = [
     Param('synthetic.seed', 0, 'random seed (noise, generated pattern)', read_only=True,
           range=(0, 2**31 - 1)),
     Param('synthetic.motion', True, 'slight head motion over time'),
+    Param('synthetic.loop_frames', 0, 'render this many frames once and play them in a loop'
+          " (0: render every frame; a loop shows the pipeline's cost without the render's)",
+          read_only=True, range=(0, 3000)),
     Param('synthetic.pattern', 'astra', "projector dot pattern: 'astra', 'random' or a PNG"
           ' path', read_only=True),
     Param('synthetic.board', 'circles', "scene 'board': board type (circles = the paper's ring"
@@ -114,10 +117,14 @@ def default_info_path(camera_name: str, stream: str) -> Path:
 class CameraDriver(Node):
     """The driver node; see the module docstring."""
 
+    NAME = 'camera_driver'
+    # A subclass's own parameters, declared with the driver's (the one-process acquisition).
+    EXTRA_SPECS: tuple[Param, ...] = ()
+
     def __init__(self, **kwargs) -> None:
         kwargs.setdefault('namespace', 'camera')
-        super().__init__('camera_driver', **kwargs)
-        self.p = declare(self, SPECS)
+        super().__init__(self.NAME, **kwargs)
+        self.p = declare(self, [*SPECS, *self.EXTRA_SPECS])
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self._sizes = {'rgb': (self.p['rgb.width'], self.p['rgb.height']),
                        'ir': (self.p['ir.width'], self.p['ir.height'])}
@@ -197,7 +204,8 @@ class CameraDriver(Node):
         if self.p['source'] == 'opencv':
             return OpenCVSource(self.p['opencv.rgb_device'], self.p['opencv.ir_device'],
                                 self._sizes['rgb'], self._sizes['ir'], self.p['fps'])
-        return SyntheticSource(self.rig, self._synthetic_config())
+        return SyntheticSource(self.rig, self._synthetic_config(),
+                               int(self.p['synthetic.loop_frames']))
 
     def _publish_extrinsics(self) -> None:
         ext = replace(self.rig.T_rgb_from_ir, parent=self.p['rgb.frame_id'],
@@ -231,9 +239,9 @@ class CameraDriver(Node):
                  for s in STREAMS}
         images = {
             'rgb': numpy_to_image(cap.rgb, 'rgb8', stamp=stamp, frame_id=frames['rgb']),
-            'ir': numpy_to_image(_ir_pixels(cap.ir, ir_enc), ir_enc, stamp=stamp,
+            'ir': numpy_to_image(ir_pixels(cap.ir, ir_enc), ir_enc, stamp=stamp,
                                  frame_id=frames['ir']),
-            'speckle': numpy_to_image(_ir_pixels(cap.speckle, ir_enc), ir_enc, stamp=stamp,
+            'speckle': numpy_to_image(ir_pixels(cap.speckle, ir_enc), ir_enc, stamp=stamp,
                                       frame_id=frames['ir']),
         }
         for s in ('rgb', 'ir', 'speckle'):
@@ -322,13 +330,6 @@ class CameraDriver(Node):
         if self.source is not None:
             self.source.close()
             self.source = None
-
-
-def _ir_pixels(img: np.ndarray, encoding: str) -> np.ndarray:
-    """The IR frame in the published encoding (mono16 carries 10-bit sensor values)."""
-    if encoding == 'mono16':
-        return img.astype(np.uint16) << 2 if img.dtype == np.uint8 else img
-    return img if img.dtype == np.uint8 else (img >> 2).clip(0, 255).astype(np.uint8)
 
 
 def main(args: list[str] | None = None) -> int:

@@ -9,7 +9,6 @@ session at launch. Each session folder (0700) holds ``bag/`` (metadata.yaml + MC
 from __future__ import annotations
 
 import importlib
-from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
@@ -18,50 +17,25 @@ from std_srvs.srv import Trigger
 
 from stereofas_ros.bag import BagWriter, SequenceTracker
 from stereofas_ros.bag import make_qos as bag_qos
-from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
 from stereofas_ros.contract import RECORDED_TOPICS
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.pipeline_watch import PipelineWatch
+from stereofas_ros.ros.recording import (
+    METADATA,
+    RECORDING_SPECS,
+    RIG_DIR_SPEC,
+    open_session,
+    session_metadata,
+)
 from stereofas_ros.ros.runner import run_node
-from stereofas_ros.session import AttackType, SessionMetadata, SessionWriter
-
-METADATA = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'distance_m', 'operator',
-            'notes')
-
-
-def _metadata_check(name: str):
-    def check(value: Any) -> str | None:
-        try:
-            SessionMetadata.create(**{**_PLACEHOLDER, name: value})
-        except StereofasError as exc:
-            return str(exc)
-        return None
-    return check
-
-
-_PLACEHOLDER = {'subject_id': 'x', 'attack_type': 'live'}
+from stereofas_ros.session import SessionMetadata, SessionWriter
 
 SPECS = [
-    Param('output_dir', 'sessions', 'folder that receives one folder per session'),
+    *RECORDING_SPECS,
     Param('topics', ['auto'], "topics to record; ['auto']: every stereofas topic that exists"
           ' (checked every second while recording)'),
-    Param('autostart', False, 'start a session at launch', read_only=True),
-    Param('subject_id', 'anonymous', 'subject identifier (letters, digits, . _ -)',
-          check=_metadata_check('subject_id'), fallback=False),
-    Param('attack_type', 'live', 'presentation', choices=tuple(a.value for a in AttackType),
-          fallback=False),
-    Param('pai_id', '', 'presentation attack instrument id', check=_metadata_check('pai_id'),
-          fallback=False),
-    Param('lighting', '', 'lighting conditions', check=_metadata_check('lighting'),
-          fallback=False),
-    Param('distance_m', 0.0, 'subject distance (m, 0: unknown)', range=(0.0, 10.0)),
-    Param('operator', '', 'who recorded the session', check=_metadata_check('operator'),
-          fallback=False),
-    Param('notes', '', 'free text', check=_metadata_check('notes'), fallback=False),
-    Param('calibration.rig_dir', '', 'rig folder whose files are copied into the session;'
-          ' empty: the shipped default'),
-    Param('calibration.files', [''], 'more calibration files to copy (e.g. camera_info YAMLs)'),
+    RIG_DIR_SPEC,
     Param('pipeline.depth_node', 'speckle_depth', 'the depth node whose stage parameters'
           ' session.yaml records (relative to this namespace, or absolute; empty: none)',
           read_only=True),
@@ -110,22 +84,14 @@ class SessionRecorder(Node):
     # -- sessions -------------------------------------------------------------------------
 
     def metadata(self) -> SessionMetadata:
-        return SessionMetadata.create(**{k: self.p[k] for k in METADATA})
+        return session_metadata(self.p)
 
     def start(self) -> tuple[bool, str]:
         if self.session is not None:
             return False, f'already recording into {self.session.folder}'
-        writer = None
         try:
-            writer = SessionWriter.new_session(self.p['output_dir'], self.metadata())
-            writer.copy_calibration(self._calibration_files())
-            self._record_pipeline(writer)
-            # Written now too, so that a crash still leaves the metadata beside the bag.
-            writer.write_yaml()
-            bag = writer.open_bag()
+            writer, bag = open_session(self.p, self._record_pipeline)
         except (StereofasError, OSError) as exc:
-            if writer is not None:
-                writer.abort()  # nothing half open: no folder, no bag
             return False, f'cannot start a session: {exc}'
         self.session = _Session(writer, bag)
         self._discover()
@@ -168,18 +134,6 @@ class SessionRecorder(Node):
             section['changes'] = list(self.pipeline.changes)
         writer.set_pipeline(section, f'the live nodes ({names})')
         return writer.sections['pipeline'] != before
-
-    def _calibration_files(self) -> list[Path]:
-        """The rig's files, the reference PNG its projector YAML names, and any extras."""
-        rig = Path(self.p['calibration.rig_dir'] or default_rig_dir())
-        files = [rig / f for f in RIG_FILES.values()]
-        try:
-            reference = load_projector(rig / RIG_FILES['projector']).reference
-        except StereofasError:
-            reference = ''
-        if reference:
-            files.append(Path(reference))
-        return files + [Path(f).expanduser() for f in self.p['calibration.files'] if f]
 
     def _wanted(self) -> list[str]:
         topics = [t for t in self.p['topics'] if t]

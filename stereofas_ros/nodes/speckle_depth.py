@@ -9,18 +9,20 @@ z = f B / (d + doffs). Service ``depth/reload_reference`` re-reads the reference
 
 from __future__ import annotations
 
-from dataclasses import replace
-from pathlib import Path
-
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
 
-from stereofas_ros.camera import Projector, default_rig_dir, load_projector
+from stereofas_ros.camera import Projector
 from stereofas_ros.contract import DEPTH_ENCODING, SPECKLE_ENCODINGS
-from stereofas_ros.depth import MatcherConfig, load_reference_png
+from stereofas_ros.depth import MatcherConfig
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.pipeline import DepthStage, image_array, make_synchronizer
+from stereofas_ros.pipeline import (
+    DepthStage,
+    image_array,
+    load_depth_calibration,
+    make_synchronizer,
+)
 from stereofas_ros.ros.conversions import model_from_camera_info, numpy_to_image, stamp_to_ns
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
@@ -91,23 +93,8 @@ class SpeckleDepthNode(Node):
     def _load_reference(self) -> str:
         """(Re)load projector and reference; on failure keep what was loaded before."""
         try:
-            path = self.p['projector_file'] or str(default_rig_dir() / 'projector.yaml')
-            proj = load_projector(path)
-            if self.p['baseline_m']:
-                proj = replace(proj, baseline_m=float(self.p['baseline_m']))
-            elif not self.mono:
-                raise StereofasError('expected baseline_m (the stereo baseline) in binocular'
-                                     ' mode, got 0')
-            if self.p['z0_m']:
-                proj = replace(proj, z0_m=float(self.p['z0_m']))
-            ref = None
-            if self.mono:
-                ref_path = self.p['reference'] or proj.reference
-                if not ref_path:
-                    raise StereofasError(f'expected a reference image (parameter reference or'
-                                         f' the projector YAML {path}), got none')
-                ref = load_reference_png(Path(ref_path))
-                proj = replace(proj, reference=str(ref_path))
+            proj, ref = load_depth_calibration(self.p['projector_file'], self.p['reference'],
+                                               self.p['baseline_m'], self.p['z0_m'], self.mono)
         except StereofasError as exc:
             msg = f'reference not (re)loaded: {exc}'
             self.get_logger().error(msg)

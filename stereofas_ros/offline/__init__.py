@@ -34,6 +34,7 @@ from stereofas_ros.offline.messages import (
     decode,
     encode,
     image_message,
+    make_header,
     with_header,
 )
 from stereofas_ros.offline.params import (
@@ -111,6 +112,7 @@ __all__ = [
     'image_message',
     'iter_frames',
     'load_params_file',
+    'make_header',
     'mp_context',
     'open_bag',
     'params_from_section',

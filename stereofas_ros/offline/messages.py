@@ -29,6 +29,14 @@ def encode(msg: Any, msgtype: str) -> bytes:
     return bytes(default_typestore().serialize_cdr(msg, msgtype))
 
 
+def make_header(stamp_ns: int, frame_id: str) -> Any:
+    """A std_msgs/Header of the typestore: stamp (ns) and frame."""
+    t = default_typestore().types
+    sec, nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
+        sec=sec, nanosec=nanosec), frame_id=frame_id)
+
+
 def image_message(arr: np.ndarray, encoding: str, header: Any) -> bytes:
     """A serialized Image of ``arr`` (host byte order, unpadded), as ``numpy_to_image``."""
     t = default_typestore().types

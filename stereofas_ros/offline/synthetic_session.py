@@ -28,7 +28,12 @@ from stereofas_ros.contract import (
     TRANSFORM,
     topic_type,
 )
-from stereofas_ros.offline.messages import camera_info_message, encode, image_message
+from stereofas_ros.offline.messages import (
+    camera_info_message,
+    encode,
+    image_message,
+    make_header,
+)
 from stereofas_ros.pipeline import PipelineParams
 from stereofas_ros.session import (
     SessionMetadata,
@@ -62,10 +67,6 @@ def record_synthetic_session(folder: str | os.PathLike[str], frames: int, *,
     writer.update(started=datetime.now(timezone.utc))
     t = default_typestore().types
 
-    def header(stamp: int, frame_id: str) -> Any:
-        return t['std_msgs/msg/Header'](stamp=t['builtin_interfaces/msg/Time'](
-            sec=stamp // 1_000_000_000, nanosec=stamp % 1_000_000_000), frame_id=frame_id)
-
     ns = f'/{DEFAULT_NAMESPACE}'
     with writer.open_bag(background=False) as bag:
         latched = make_qos('reliable', 'transient_local', depth=1)
@@ -75,7 +76,7 @@ def record_synthetic_session(folder: str | os.PathLike[str], frames: int, *,
         ext = rig.T_rgb_from_ir
         q = quaternion_from_matrix(ext.R)
         tf = t[TRANSFORM](
-            header=header(start_ns - 1_000_000, ext.parent), child_frame_id=ext.child,
+            header=make_header(start_ns - 1_000_000, ext.parent), child_frame_id=ext.child,
             transform=t['geometry_msgs/msg/Transform'](
                 translation=t['geometry_msgs/msg/Vector3'](x=float(ext.t[0]), y=float(ext.t[1]),
                                                           z=float(ext.t[2])),
@@ -88,7 +89,7 @@ def record_synthetic_session(folder: str | os.PathLike[str], frames: int, *,
             ir, speckle = f.ir, f.speckle
             if ir_encoding == 'mono16':
                 ir, speckle = ir.astype(np.uint16) << 2, speckle.astype(np.uint16) << 2
-            h_rgb, h_ir = header(stamp, RGB_FRAME), header(stamp, IR_FRAME)
+            h_rgb, h_ir = make_header(stamp, RGB_FRAME), make_header(stamp, IR_FRAME)
             items = [
                 ('rgb/camera_info', camera_info_message(rig.rgb, h_rgb)),
                 ('rgb/image_raw', image_message(f.rgb, 'rgb8', h_rgb)),

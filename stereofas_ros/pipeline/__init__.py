@@ -6,6 +6,7 @@ from stereofas_ros.pipeline.images import (
     PixelFormat,
     image_array,
     image_shape,
+    ir_pixels,
     pixel_format,
     rgb8,
 )
@@ -15,7 +16,13 @@ from stereofas_ros.pipeline.params import (
     PipelineParams,
     from_mapping,
 )
-from stereofas_ros.pipeline.stages import AlignStage, DepthStage, check_model_size
+from stereofas_ros.pipeline.stage_threads import StageStats, StageThreads
+from stereofas_ros.pipeline.stages import (
+    AlignStage,
+    DepthStage,
+    check_model_size,
+    load_depth_calibration,
+)
 from stereofas_ros.pipeline.sync import (
     ApproximateSynchronizer,
     ExactSynchronizer,
@@ -33,11 +40,15 @@ __all__ = [
     'ExactSynchronizer',
     'PipelineParams',
     'PixelFormat',
+    'StageStats',
+    'StageThreads',
     'SyncedSet',
     'check_model_size',
     'from_mapping',
     'image_array',
     'image_shape',
+    'ir_pixels',
+    'load_depth_calibration',
     'make_synchronizer',
     'pixel_format',
     'rgb8',

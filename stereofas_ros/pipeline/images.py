@@ -115,3 +115,11 @@ def _image_array(msg: Any, encodings: Collection[str] | None) -> np.ndarray:
 def rgb8(image: np.ndarray, encoding: str) -> np.ndarray:
     """An rgb8 or bgr8 image as (H, W, 3) RGB (a copy only for bgr8)."""
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if encoding == 'bgr8' else image
+
+
+def ir_pixels(img: np.ndarray, encoding: str) -> np.ndarray:
+    """An IR frame in the published encoding: mono16 carries the module's 10-bit sensor
+    values (an 8-bit frame is shifted up by 2), mono8 8 bits (a 10-bit frame shifted down)."""
+    if encoding == 'mono16':
+        return img.astype(np.uint16) << 2 if img.dtype == np.uint8 else img
+    return img if img.dtype == np.uint8 else (img >> 2).clip(0, 255).astype(np.uint8)

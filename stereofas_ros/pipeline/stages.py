@@ -7,15 +7,56 @@ index maps) and rebuilds it only when the calibration of a frame changes.
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
 from stereofas_ros.align import AlignedFrame, DepthToColor, align_frame
-from stereofas_ros.camera import CameraModel, Extrinsics, Projector
-from stereofas_ros.depth import BinocularDepth, DepthResult, MatcherConfig, SpeckleDepth
+from stereofas_ros.camera import (
+    RIG_FILES,
+    CameraModel,
+    Extrinsics,
+    Projector,
+    default_rig_dir,
+    load_projector,
+)
+from stereofas_ros.depth import (
+    BinocularDepth,
+    DepthResult,
+    MatcherConfig,
+    SpeckleDepth,
+    load_reference_png,
+)
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline.params import AlignParams
+
+
+def load_depth_calibration(projector_file: str | os.PathLike[str] = '', reference: str = '',
+                           baseline_m: float = 0.0, z0_m: float = 0.0, monocular: bool = True
+                           ) -> tuple[Projector, np.ndarray | None]:
+    """The projector (baseline, z0) and, monocular, its reference speckle image, as the depth
+    stage needs them: ``projector_file`` (empty: the shipped rig's), ``reference`` overriding
+    the one the YAML names, ``baseline_m`` / ``z0_m`` overriding the YAML's when non-zero
+    (binocular: ``baseline_m`` is the stereo baseline and required). StereofasError on any
+    problem."""
+    path = projector_file or str(default_rig_dir() / RIG_FILES['projector'])
+    proj = load_projector(path)
+    if baseline_m:
+        proj = replace(proj, baseline_m=float(baseline_m))
+    elif not monocular:
+        raise StereofasError('expected baseline_m (the stereo baseline) in binocular mode,'
+                             ' got 0')
+    if z0_m:
+        proj = replace(proj, z0_m=float(z0_m))
+    if not monocular:
+        return proj, None
+    ref_path = reference or proj.reference
+    if not ref_path:
+        raise StereofasError(f'expected a reference image (parameter reference or the'
+                             f' projector YAML {path}), got none')
+    return replace(proj, reference=str(ref_path)), load_reference_png(Path(ref_path))
 
 
 def check_model_size(model: CameraModel, image: np.ndarray, what: str) -> None:

@@ -207,14 +207,23 @@ class SyntheticCamera:
 
 
 class SyntheticSource:
-    """The embedded synthetic camera as a driver source."""
+    """The embedded synthetic camera as a driver source.
 
-    def __init__(self, rig: Rig, config: SyntheticConfig) -> None:
+    loop_frames: 0 renders every frame when it is grabbed (about 15 ms of CPU at 640x480);
+    N > 0 renders frames 0..N-1 once, here, and plays them in a loop, so that a benchmark of
+    the pipeline measures what a real sensor would cost (the sensor renders nothing).
+    """
+
+    def __init__(self, rig: Rig, config: SyntheticConfig, loop_frames: int = 0) -> None:
         self.camera = SyntheticCamera(rig, config)
+        self.loop = [self._render(i) for i in range(max(0, int(loop_frames)))]
 
-    def grab(self, index: int) -> Capture:
+    def _render(self, index: int) -> Capture:
         f = self.camera.render(index)
         return Capture(rgb=f.rgb, ir=f.ir, speckle=f.speckle)
+
+    def grab(self, index: int) -> Capture:
+        return self.loop[index % len(self.loop)] if self.loop else self._render(index)
 
     def reference_image(self) -> np.ndarray:
         return self.camera.reference_image()

@@ -1,0 +1,355 @@
+"""acquisition: source -> depth -> D2C -> (optional) recording in one process.
+
+The camera_driver, speckle_depth, d2c_aligner and session_recorder of one module as one
+node: frames are handed from stage to stage in memory (each stage in its own thread, see
+``pipeline.StageThreads``), every message is serialized once, and the same bytes go to DDS
+(``publish`` of serialized bytes) and, while recording, to the bag. It publishes every topic
+the separate nodes publish, with the same stamps, frames and encodings, and offers their
+services (``rgb|ir/set_camera_info``, ``depth/reload_reference``, ``recorder/start|stop``);
+its parameters have the separate nodes' names, so one YAML serves both graphs. The separate
+nodes stay, for graphs spread over hosts.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+from geometry_msgs.msg import TransformStamped
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2
+from std_srvs.srv import Trigger
+
+from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
+from stereofas_ros.bag import BagWriter
+from stereofas_ros.bag import make_qos as bag_qos
+from stereofas_ros.camera import CameraModel, Extrinsics, Projector
+from stereofas_ros.contract import (
+    CAMERA_INFO,
+    DEPTH_ENCODING,
+    EXTRINSICS_TOPIC,
+    IMAGE,
+    RGBI_ENCODING,
+    TRANSFORM,
+)
+from stereofas_ros.depth import MatcherConfig
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.nodes.camera_driver import CameraDriver
+from stereofas_ros.nodes.speckle_depth import MATCHER_SPECS, NOT_NODE_PARAMS
+from stereofas_ros.nodes.speckle_depth import SPEC_BY_NAME as DEPTH_SPECS
+from stereofas_ros.offline import camera_info_message, image_message, make_header
+from stereofas_ros.pipeline import (
+    AlignParams,
+    AlignStage,
+    DepthStage,
+    StageThreads,
+    ir_pixels,
+    load_depth_calibration,
+)
+from stereofas_ros.ros.conversions import (
+    extrinsics_from_transform,
+    point_cloud_to_msg,
+    stamp_to_ns,
+    transform_from_extrinsics,
+)
+from stereofas_ros.ros.params import Param, check_update
+from stereofas_ros.ros.recording import METADATA, RECORDING_SPECS, open_session
+from stereofas_ros.ros.runner import run_node
+from stereofas_ros.ros.stage_params import stage_from_params, stage_params
+from stereofas_ros.session import SessionWriter
+
+ALIGN_SPECS = stage_params(AlignParams)
+DEPTH_FILES = ('projector_file', 'reference', 'baseline_m', 'z0_m')
+OWN_SPECS = (
+    *(DEPTH_SPECS[n] for n in (*DEPTH_FILES, 'opencv_threads')),
+    *MATCHER_SPECS,
+    *ALIGN_SPECS,
+    *RECORDING_SPECS,
+    Param('pipeline.queue_size', 2, 'frames waiting at each stage at most (a slow stage drops'
+          ' the oldest, counted)', read_only=True, range=(1, 30)),
+)
+OWN_BY_NAME = {p.name: p for p in OWN_SPECS}
+
+
+@dataclass
+class _Frame:
+    """One capture on its way through the stages."""
+
+    stamp: int
+    rgb: np.ndarray
+    ir: np.ndarray
+    speckle: np.ndarray
+    ir_encoding: str
+    rgb_model: CameraModel
+    ir_model: CameraModel
+    rgb_frame: str
+    ir_frame: str
+    depth_mm: np.ndarray | None = None
+
+
+class _Recording:
+    """The session being recorded in this process: the bytes published, as they are."""
+
+    def __init__(self, writer: SessionWriter, bag: BagWriter) -> None:
+        self.writer = writer
+        self.bag = bag
+        self.folder = writer.folder
+
+    def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
+        if topic not in self.bag.topics:
+            qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
+                   else bag_qos('reliable'))
+            self.bag.add_topic(topic, msgtype, (qos,))
+        self.bag.write(topic, time.time_ns(), data)
+
+
+class Acquisition(CameraDriver):
+    """The one-process graph; see the module docstring."""
+
+    NAME = 'acquisition'
+    EXTRA_SPECS = OWN_SPECS
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        if self.p['opencv_threads']:
+            import cv2
+
+            cv2.setNumThreads(int(self.p['opencv_threads']))
+        self.add_on_set_parameters_callback(self._on_set_own_parameters)
+        qos = self.pub_img['rgb'].qos_profile
+        self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
+        self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
+        self.pub_aligned = {n: self.create_publisher(Image, f'aligned/{n}/image_raw', qos)
+                            for n in ('depth', 'ir', 'rgbi')}
+        self.pub_aligned_info = self.create_publisher(CameraInfo, 'aligned/camera_info', qos)
+        self.pub_points = self.create_publisher(PointCloud2, 'aligned/points', qos)
+        latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.extrinsics: Extrinsics = replace(self.rig.T_rgb_from_ir,
+                                              parent=self.p['rgb.frame_id'],
+                                              child=self.p['ir.frame_id'])
+        self._extrinsics_stamp = -1
+        self.create_subscription(TransformStamped, EXTRINSICS_TOPIC, self._on_extrinsics,
+                                 latched)
+        self.projector: Projector | None = None
+        self.reference: np.ndarray | None = None
+        self.depth_stage: DepthStage | None = None
+        self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
+        self.load_reference()
+        self.recording: _Recording | None = None
+        self.published = {'raw': 0, 'depth': 0, 'aligned': 0}
+        self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
+                                    ('align', self._align_stage)],
+                                   int(self.p['pipeline.queue_size']), self._on_stage_error)
+        self.create_service(Trigger, 'depth/reload_reference', self._on_reload)
+        self.create_service(Trigger, 'recorder/start', self._on_start)
+        self.create_service(Trigger, 'recorder/stop', self._on_stop)
+        if self.p['autostart']:
+            ok, msg = self.start()
+            (self.get_logger().info if ok else self.get_logger().error)(msg)
+
+    # -- the stages (each in its own thread) ----------------------------------------------
+
+    def _publish(self, cap: Any, stamp: int) -> None:
+        """The driver's capture: hand it to the stages (the timer returns at once)."""
+        enc = self.p['ir.encoding']
+        self.stages.submit(_Frame(stamp, cap.rgb, ir_pixels(cap.ir, enc),
+                                  ir_pixels(cap.speckle, enc), enc, self.models['rgb'],
+                                  self.models['ir'], self.p['rgb.frame_id'],
+                                  self.p['ir.frame_id']))
+
+    def _send(self, pub: Any, msgtype: str, data: bytes) -> None:
+        pub.publish(data)
+        rec = self.recording
+        if rec is not None:
+            try:
+                rec.write(pub.topic_name, msgtype, data)
+            except (StereofasError, OSError) as exc:
+                self.get_logger().error(f'write failed on {pub.topic_name}: {exc}',
+                                        throttle_duration_sec=2.0)
+
+    def _raw_stage(self, f: _Frame) -> _Frame:
+        h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
+        ir_info = camera_info_message(f.ir_model, h_ir)
+        self._send(self.pub_info['rgb'], CAMERA_INFO, camera_info_message(f.rgb_model, h_rgb))
+        self._send(self.pub_img['rgb'], IMAGE, image_message(f.rgb, 'rgb8', h_rgb))
+        self._send(self.pub_info['ir'], CAMERA_INFO, ir_info)
+        self._send(self.pub_img['ir'], IMAGE, image_message(f.ir, f.ir_encoding, h_ir))
+        self._send(self.pub_info['speckle'], CAMERA_INFO, ir_info)
+        self._send(self.pub_img['speckle'], IMAGE,
+                   image_message(f.speckle, f.ir_encoding, h_ir))
+        self.published['raw'] += 1
+        return f
+
+    def _depth_stage(self, f: _Frame) -> _Frame:
+        stage = self.depth_stage
+        if stage is None:
+            if self.projector is None:
+                raise StereofasError('expected a projector calibration and reference, got'
+                                     ' none (see the log; call depth/reload_reference)')
+            stage = self.depth_stage = DepthStage(self.projector, self.reference,
+                                                  self.matcher_config())
+        f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
+        h_ir = make_header(f.stamp, f.ir_frame)
+        self._send(self.pub_depth, IMAGE, image_message(f.depth_mm, DEPTH_ENCODING, h_ir))
+        self._send(self.pub_depth_info, CAMERA_INFO, camera_info_message(f.ir_model, h_ir))
+        self.published['depth'] += 1
+        return f
+
+    def _align_stage(self, f: _Frame) -> None:
+        assert f.depth_mm is not None
+        stage = self.align_stage
+        if stage.prepare(f.ir_model, f.rgb_model, self.extrinsics):
+            self.get_logger().info('calibration changed: alignment rebuilt')
+        out = stage.run(f.depth_mm, f.ir, f.rgb, f.ir_model, f.rgb_model, self.extrinsics)
+        h = make_header(f.stamp, f.rgb_frame)
+        self._send(self.pub_aligned['depth'], IMAGE,
+                   image_message(out.depth_mm, DEPTH_ENCODING, h))
+        self._send(self.pub_aligned['ir'], IMAGE, image_message(out.ir, f.ir_encoding, h))
+        self._send(self.pub_aligned['rgbi'], IMAGE, image_message(out.rgbi, RGBI_ENCODING, h))
+        self._send(self.pub_aligned_info, CAMERA_INFO, camera_info_message(f.rgb_model, h))
+        if self.pub_points.get_subscription_count() > 0 and stage.aligner is not None:
+            cloud = pack_point_cloud(stage.aligner.point_cloud(out.alignment), f.rgb, out.ir)
+            self.pub_points.publish(point_cloud_to_msg(cloud, POINT_FIELDS, stamp=f.stamp,
+                                                       frame_id=f.rgb_frame))
+        self.published['aligned'] += 1
+
+    def _on_stage_error(self, stage: str, exc: BaseException) -> None:
+        self.get_logger().error(f'{stage}: frame dropped: {exc}', throttle_duration_sec=2.0)
+
+    # -- depth calibration and parameters --------------------------------------------------
+
+    def matcher_config(self) -> MatcherConfig:
+        return stage_from_params(MatcherConfig, self.p, exclude=NOT_NODE_PARAMS)
+
+    def load_reference(self, values: dict[str, Any] | None = None) -> str:
+        """(Re)load projector and reference; on failure keep what was loaded before."""
+        p = values or self.p
+        try:
+            proj, ref = load_depth_calibration(*(p[n] for n in DEPTH_FILES))
+        except StereofasError as exc:
+            msg = f'reference not (re)loaded: {exc}'
+            self.get_logger().error(msg)
+            return msg
+        self.projector, self.reference, self.depth_stage = proj, ref, None
+        return f'reference loaded: {proj.reference}, baseline {proj.baseline_m} m, z0' \
+               f' {proj.z0_m} m'
+
+    def _on_reload(self, _req: Any, resp: Any) -> Any:
+        before = self.projector
+        resp.message = self.load_reference()
+        resp.success = self.projector is not before
+        return resp
+
+    def _on_extrinsics(self, msg: TransformStamped) -> None:
+        stamp = stamp_to_ns(msg.header.stamp)
+        if stamp < self._extrinsics_stamp:
+            return  # the newest calibration wins, as in d2c_aligner
+        try:
+            self.extrinsics = extrinsics_from_transform(msg)
+            self._extrinsics_stamp = stamp
+        except StereofasError as exc:
+            self.get_logger().error(f'extrinsics/ir_to_rgb refused: {exc}',
+                                    throttle_duration_sec=5.0)
+
+    def _on_set_own_parameters(self, params: list[Any]) -> Any:
+        result = check_update(OWN_BY_NAME, params)
+        own = {p.name: p.value for p in params if p.name in OWN_BY_NAME}
+        if not result.successful or not own:
+            return result
+        if self.recording is not None and any(n in METADATA or n == 'output_dir'
+                                              for n in own):
+            result.successful = False
+            result.reason = 'stop the session before changing its metadata or output_dir'
+            return result
+        new = {**self.p, **own}
+        try:
+            config = stage_from_params(MatcherConfig, new, exclude=NOT_NODE_PARAMS)
+            align = AlignStage(stage_from_params(AlignParams, new))
+        except StereofasError as exc:
+            result.successful, result.reason = False, str(exc)
+            return result
+        if any(n in DEPTH_FILES for n in own):
+            before = self.projector
+            msg = self.load_reference(new)
+            if self.projector is before:
+                result.successful, result.reason = False, msg
+                return result
+        self.p.update(own)
+        if self.depth_stage is not None and self.depth_stage.config != config:
+            self.depth_stage = None
+        self.align_stage = align
+        return result
+
+    # -- recording ------------------------------------------------------------------------
+
+    def pipeline_params(self) -> dict[str, Any]:
+        return {'depth': {**vars(self.matcher_config())},
+                'align': {**vars(stage_from_params(AlignParams, self.p))}}
+
+    def start(self) -> tuple[bool, str]:
+        if self.recording is not None:
+            return False, f'already recording into {self.recording.folder}'
+        try:
+            writer, bag = open_session(self.p, lambda w: w.set_pipeline(
+                self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
+        except (StereofasError, OSError) as exc:
+            return False, f'cannot start a session: {exc}'
+        rec = _Recording(writer, bag)
+        ext = serialize_message(transform_from_extrinsics(self.extrinsics,
+                                                          stamp=max(self._extrinsics_stamp, 0)))
+        rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
+        self.recording = rec
+        return True, f'recording into {writer.folder}'
+
+    def stop(self) -> tuple[bool, str]:
+        rec = self.recording
+        if rec is None:
+            return False, 'not recording'
+        self.recording = None
+        stats = rec.bag.stats
+        dropped = {'raw': self.stages.stats['raw'].dropped}
+        dropped['depth'] = dropped['raw'] + self.stages.stats['depth'].dropped
+        dropped['aligned'] = dropped['depth'] + self.stages.stats['align'].dropped
+        topics = {t: {'type': s.msgtype, 'count': s.count,
+                      'dropped': dropped['aligned' if '/aligned/' in t else
+                                         'depth' if '/depth/' in t else 'raw'],
+                      'first_ns': s.first_ns, 'last_ns': s.last_ns}
+                  for t, s in stats.items()}
+        try:
+            rec.writer.finish(topics)
+        except (StereofasError, OSError) as exc:
+            return False, f'session {rec.folder} stopped with an error: {exc}'
+        total = sum(v['count'] for v in topics.values())
+        lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
+                 for t, v in sorted(topics.items())]
+        return True, f'recorded {total} messages into {rec.folder}\n' + '\n'.join(lines)
+
+    def _on_start(self, _req: Any, resp: Any) -> Any:
+        resp.success, resp.message = self.start()
+        return resp
+
+    def _on_stop(self, _req: Any, resp: Any) -> Any:
+        resp.success, resp.message = self.stop()
+        return resp
+
+    def close(self) -> None:
+        super().close()  # no more captures
+        self.stages.close()
+        if self.recording is not None:
+            ok, msg = self.stop()
+            (self.get_logger().info if ok else self.get_logger().error)(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    from stereofas_ros.nodes.camera_driver import SPECS as DRIVER_SPECS
+
+    return run_node(Acquisition, 'acquisition', __doc__.split('\n')[0],
+                    [*DRIVER_SPECS, *OWN_SPECS], args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,88 @@
+"""Recording sessions from a node: the recorder's parameters (output folder, session
+metadata, calibration files), declared once for session_recorder and the one-process
+acquisition, and the start of a session through SessionWriter (nothing half open after a
+failure)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from stereofas_ros.bag import BagWriter
+from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.ros.params import Param
+from stereofas_ros.session import AttackType, SessionMetadata, SessionWriter
+
+METADATA = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'distance_m', 'operator',
+            'notes')
+_PLACEHOLDER = {'subject_id': 'x', 'attack_type': 'live'}
+
+
+def _metadata_check(name: str) -> Callable[[Any], str | None]:
+    def check(value: Any) -> str | None:
+        try:
+            SessionMetadata.create(**{**_PLACEHOLDER, name: value})
+        except StereofasError as exc:
+            return str(exc)
+        return None
+    return check
+
+
+RECORDING_SPECS = [
+    Param('output_dir', 'sessions', 'folder that receives one folder per session'),
+    Param('autostart', False, 'start a session at launch', read_only=True),
+    Param('subject_id', 'anonymous', 'subject identifier (letters, digits, . _ -)',
+          check=_metadata_check('subject_id'), fallback=False),
+    Param('attack_type', 'live', 'presentation', choices=tuple(a.value for a in AttackType),
+          fallback=False),
+    Param('pai_id', '', 'presentation attack instrument id', check=_metadata_check('pai_id'),
+          fallback=False),
+    Param('lighting', '', 'lighting conditions', check=_metadata_check('lighting'),
+          fallback=False),
+    Param('distance_m', 0.0, 'subject distance (m, 0: unknown)', range=(0.0, 10.0)),
+    Param('operator', '', 'who recorded the session', check=_metadata_check('operator'),
+          fallback=False),
+    Param('notes', '', 'free text', check=_metadata_check('notes'), fallback=False),
+    Param('calibration.files', [''], 'more calibration files to copy (e.g. camera_info YAMLs)'),
+]
+RIG_DIR_SPEC = Param('calibration.rig_dir', '', 'rig folder whose files are copied into the'
+                     ' session; empty: the shipped default')
+
+
+def session_metadata(p: Mapping[str, Any]) -> SessionMetadata:
+    """The session metadata from the recorder parameters (SessionError when invalid)."""
+    return SessionMetadata.create(**{k: p[k] for k in METADATA})
+
+
+def calibration_files(p: Mapping[str, Any]) -> list[Path]:
+    """The rig's files, the reference PNG its projector YAML names, and any extras."""
+    rig = Path(p['calibration.rig_dir'] or default_rig_dir())
+    files = [rig / f for f in RIG_FILES.values()]
+    try:
+        reference = load_projector(rig / RIG_FILES['projector']).reference
+    except StereofasError:
+        reference = ''
+    if reference:
+        files.append(Path(reference))
+    return files + [Path(f).expanduser() for f in p['calibration.files'] if f]
+
+
+def open_session(p: Mapping[str, Any],
+                 pipeline: Callable[[SessionWriter], Any] | None = None
+                 ) -> tuple[SessionWriter, BagWriter]:
+    """A new session folder with the calibration copied, the stage parameters recorded
+    (``pipeline(writer)``), session.yaml written (so that a crash still leaves the metadata
+    beside the bag) and the bag open. On any failure everything it created is removed and
+    StereofasError / OSError is raised."""
+    writer = SessionWriter.new_session(p['output_dir'], session_metadata(p))
+    try:
+        writer.copy_calibration(calibration_files(p))
+        if pipeline is not None:
+            pipeline(writer)
+        writer.write_yaml()
+        return writer, writer.open_bag()
+    except BaseException:
+        writer.abort()
+        raise

@@ -93,10 +93,11 @@ class _Frame:
 class _Recording:
     """The session being recorded in this process: the bytes published, as they are."""
 
-    def __init__(self, writer: SessionWriter, bag: BagWriter) -> None:
+    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int]) -> None:
         self.writer = writer
         self.bag = bag
         self.folder = writer.folder
+        self.drops_at_start = drops  # the stages' drop counts when the session started
 
     def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
         if topic not in self.bag.topics:
@@ -298,7 +299,7 @@ class Acquisition(CameraDriver):
                 self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = _Recording(writer, bag)
+        rec = _Recording(writer, bag, self.stage_drops())
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._extrinsics_stamp, 0)))
         rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
@@ -311,9 +312,8 @@ class Acquisition(CameraDriver):
             return False, 'not recording'
         self.recording = None
         stats = rec.bag.stats
-        dropped = {'raw': self.stages.stats['raw'].dropped}
-        dropped['depth'] = dropped['raw'] + self.stages.stats['depth'].dropped
-        dropped['aligned'] = dropped['depth'] + self.stages.stats['align'].dropped
+        now = self.stage_drops()
+        dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
         topics = {t: {'type': s.msgtype, 'count': s.count,
                       'dropped': dropped['aligned' if '/aligned/' in t else
                                          'depth' if '/depth/' in t else 'raw'],
@@ -327,6 +327,15 @@ class Acquisition(CameraDriver):
         lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
                  for t, v in sorted(topics.items())]
         return True, f'recorded {total} messages into {rec.folder}\n' + '\n'.join(lines)
+
+    def stage_drops(self) -> dict[str, int]:
+        """Frames dropped so far before each output group: a frame dropped at the depth
+        stage has raw images but no depth nor aligned ones."""
+        s = self.stages.stats
+        raw = s['raw'].dropped + s['raw'].failed
+        depth = raw + s['depth'].dropped + s['depth'].failed
+        return {'raw': raw, 'depth': depth,
+                'aligned': depth + s['align'].dropped + s['align'].failed}
 
     def _on_start(self, _req: Any, resp: Any) -> Any:
         resp.success, resp.message = self.start()

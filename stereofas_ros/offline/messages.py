@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import struct
 import sys
 from dataclasses import replace
 from typing import Any
@@ -37,16 +38,37 @@ def make_header(stamp_ns: int, frame_id: str) -> Any:
         sec=sec, nanosec=nanosec), frame_id=frame_id)
 
 
+def _cdr_string(s: str, pos: int) -> tuple[bytes, int]:
+    """A CDR string at byte offset ``pos`` (after the encapsulation header): its 4-byte
+    alignment padding, length (with the NUL) and bytes; returns it and the new offset."""
+    pad = b'\x00' * (-pos % 4)
+    b = s.encode('utf-8') + b'\x00'
+    return pad + struct.pack('<I', len(b)) + b, pos + len(pad) + 4 + len(b)
+
+
 def image_message(arr: np.ndarray, encoding: str, header: Any) -> bytes:
-    """A serialized Image of ``arr`` (host byte order, unpadded), as ``numpy_to_image``."""
-    t = default_typestore().types
+    """A serialized (little-endian CDR) sensor_msgs/Image of ``arr`` (host byte order,
+    unpadded rows), as ``numpy_to_image`` builds it: the same bytes as the typestore's
+    serializer (a test checks), written here directly because that serializer copies the
+    pixels several times (7 ms a frame for the seven images of one capture, against 0.6 ms
+    this way: the live acquisition serializes every image it publishes)."""
     arr = np.ascontiguousarray(arr)
     h, w = arr.shape[:2]
-    msg = t[IMAGE](header=header, height=h, width=w, encoding=encoding,
-                   is_bigendian=int(HOST_IS_BIGENDIAN), step=w * arr.dtype.itemsize * (
-                       1 if arr.ndim == 2 else arr.shape[2]),
-                   data=arr.reshape(-1).view(np.uint8))
-    return encode(msg, IMAGE)
+    step = w * arr.dtype.itemsize * (1 if arr.ndim == 2 else arr.shape[2])
+    stamp = header.stamp
+    parts = [b'\x00\x01\x00\x00', struct.pack('<iI', stamp.sec, stamp.nanosec)]
+    frame, pos = _cdr_string(header.frame_id, 8)
+    parts.append(frame)
+    pad = b'\x00' * (-pos % 4)
+    parts.append(pad + struct.pack('<II', h, w))
+    enc, pos = _cdr_string(encoding, pos + len(pad) + 8)
+    parts.append(enc)
+    pos += 1  # is_bigendian
+    pad2 = b'\x00' * (-pos % 4)
+    parts.append(struct.pack('<B', int(HOST_IS_BIGENDIAN)) + pad2
+                 + struct.pack('<II', step, arr.nbytes))
+    parts.append(arr.data if arr.flags.c_contiguous else arr.tobytes())
+    return b''.join(parts)
 
 
 def camera_info_message(model: CameraModel, header: Any) -> bytes:

@@ -16,7 +16,6 @@ from stereofas_ros.camera import (
 )
 from stereofas_ros.contract import (
     CAMERA_INFO,
-    IMAGE,
 )
 
 HOST_IS_BIGENDIAN = sys.byteorder == 'big'

@@ -51,12 +51,15 @@ def demo_environment() -> dict[str, str]:
     return env
 
 
-def start_graph(args, env: dict[str, str], logs: Path, node) -> list[NodeProcess]:
-    """The acquisition process, or the four nodes, started and publishing."""
+def start_graph(args, env: dict[str, str], logs: Path, node,
+                extra: dict | None = None) -> list[NodeProcess]:
+    """The acquisition process, or the four nodes, started and publishing; ``extra``: more
+    source parameters (fps, sizes)."""
     from stereofas_ros.ros.client import wait_for_topics
 
     attack = 'live' if args.material == 'live' else args.material
-    source = {'synthetic.material': args.material, 'synthetic.loop_frames': args.loop_frames}
+    source = {'synthetic.material': args.material, 'synthetic.loop_frames': args.loop_frames,
+              **(extra or {})}
     session = {'output_dir': str(Path(args.out).resolve()), 'subject_id': args.subject,
                'attack_type': attack, 'distance_m': 0.5,
                'notes': f'stereofas demo, synthetic {args.material}'}

@@ -107,6 +107,13 @@ class _Recording:
         self.bag.write(topic, time.time_ns(), data)
 
 
+def _output_group(topic: str) -> str:
+    """Which stage's output a topic is (the latched extrinsics are none of them)."""
+    if topic.endswith(EXTRINSICS_TOPIC):
+        return ''
+    return 'aligned' if '/aligned/' in topic else 'depth' if '/depth/' in topic else 'raw'
+
+
 class Acquisition(CameraDriver):
     """The one-process graph; see the module docstring."""
 
@@ -314,10 +321,8 @@ class Acquisition(CameraDriver):
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
-        topics = {t: {'type': s.msgtype, 'count': s.count,
-                      'dropped': dropped['aligned' if '/aligned/' in t else
-                                         'depth' if '/depth/' in t else 'raw'],
-                      'first_ns': s.first_ns, 'last_ns': s.last_ns}
+        topics = {t: {'type': s.msgtype, 'count': s.count, 'dropped': dropped.get(
+                          _output_group(t), 0), 'first_ns': s.first_ns, 'last_ns': s.last_ns}
                   for t, s in stats.items()}
         try:
             rec.writer.finish(topics)

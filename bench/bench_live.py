@@ -1,0 +1,159 @@
+"""Live acquisition benchmark: the one-process acquisition and the separate-node graph, one
+after the other in the same run, each recording a session while an external raw subscriber
+(a viewer) takes rgb, depth, aligned/rgbi and aligned/depth.
+
+    python bench/bench_live.py [--seconds 60] [--graphs one-process separate]
+                               [--ir 640x400 --rgb 640x480] [--fps 30] [--loop-frames 60]
+                               [--soak 600] [--out bench/results/live.json]
+
+Figures per graph: the rate of every stream in the bag against the set fps, the drops the
+recording counted, stamp-to-receive latency at the viewer (p50/p95/p99), the CPU of every
+project process together (cores), and with --soak: RSS and open fds sampled every 10 s
+(growth after the first minute). The synthetic source plays a pre-rendered loop
+(synthetic.loop_frames), so the figures show what the pipeline costs with a real sensor.
+Targets (issue 10, 2 cores): >= 29.7 fps on every stream, 0 drops, aligned latency p95 < 40 ms
+and p99 < 60 ms, <= 1.2 cores; 1280x800: >= 15 fps, p95 < 100 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from types import SimpleNamespace
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from stereofas_ros.bag import read_bag_summary  # noqa: E402
+from stereofas_ros.cli.demo import PROBED, demo_environment, start_graph  # noqa: E402
+from stereofas_ros.session import read_session_yaml  # noqa: E402
+
+
+def rss_fds(pid: int) -> tuple[int, int]:
+    with open(f'/proc/{pid}/status') as f:
+        rss = next(int(line.split()[1]) for line in f if line.startswith('VmRSS:'))
+    return rss * 1024, len(os.listdir(f'/proc/{pid}/fd'))
+
+
+def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
+    import rclpy
+    from rclpy.node import Node
+
+    from stereofas_ros.ros.client import spin_for, trigger
+    from stereofas_ros.ros.probe import CpuMeter, LatencyProbe
+
+    (iw, ih), (rw, rh) = args.ir, args.rgb
+    opts = SimpleNamespace(material='live', loop_frames=args.loop_frames, out=str(out),
+                           subject=f'bench-{graph}', separate=graph == 'separate')
+    logs = out / f'logs-{graph}'
+    logs.mkdir(parents=True)
+    rclpy.init()
+    node = Node('bench_live')
+    procs = []
+    try:
+        procs = start_graph(opts, env, logs, node, extra={
+            'fps': float(args.fps), 'ir.width': iw, 'ir.height': ih, 'rgb.width': rw,
+            'rgb.height': rh})
+        probe = LatencyProbe(node, PROBED)
+        spin_for(node, args.warm_up)
+        ok, msg = trigger(node, '/camera/recorder/start', timeout=30.0)
+        assert ok, msg
+        folder = Path(msg.rsplit(' ', 1)[-1])
+        cpu = CpuMeter({p.name: p.proc.pid for p in procs})
+        cpu.start()
+        probe.start()
+        samples = []
+        t0 = time.monotonic()
+        seconds = args.soak or args.seconds
+        while time.monotonic() - t0 < seconds:
+            spin_for(node, min(10.0, seconds - (time.monotonic() - t0)))
+            samples.append({'t_s': round(time.monotonic() - t0, 1),
+                            **{p.name: rss_fds(p.proc.pid) for p in procs}})
+        latency = probe.stop()
+        cores = cpu.stop()
+        ok, msg = trigger(node, '/camera/recorder/stop', timeout=60.0)
+        assert ok, msg
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        node.destroy_node()
+        rclpy.shutdown()
+    summary = read_bag_summary(folder / 'bag')
+    _, extra = read_session_yaml(folder)
+    streams = {}
+    for topic, rec in extra['topics'].items():
+        n, first, last = rec['count'], rec.get('first_ns'), rec.get('last_ns')
+        rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first else 0.0
+        streams[topic] = {'count': n, 'fps': round(rate, 2), 'dropped': rec.get('dropped', 0)}
+    result = {'graph': graph, 'seconds': seconds, 'streams': streams,
+              'latency_ms': {t: {k: round(v, 1) for k, v in f.latency_ms.items()}
+                             for t, f in latency.items()},
+              'viewer_fps': {t: round(f.rate_hz, 2) for t, f in latency.items()},
+              'cores': {n: round(c, 3) for n, c in cores.items()},
+              'cores_total': round(sum(cores.values()), 3),
+              'bag_messages': summary['message_count']}
+    if args.soak and len(samples) > 7:
+        first = samples[6]  # after the first minute
+        last = samples[-1]
+        result['soak'] = {name: {
+            'rss_mb_after_1_min': round(first[name][0] / 2**20, 1),
+            'rss_mb_end': round(last[name][0] / 2**20, 1),
+            'rss_growth_pct': round(100.0 * (last[name][0] / first[name][0] - 1.0), 2),
+            'fds_after_1_min': first[name][1], 'fds_end': last[name][1]}
+            for name in first if name != 't_s'}
+    return result
+
+
+def size(text: str) -> tuple[int, int]:
+    w, h = text.lower().split('x')
+    return int(w), int(h)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    ap.add_argument('--seconds', type=float, default=60.0)
+    ap.add_argument('--warm-up', type=float, default=5.0)
+    ap.add_argument('--graphs', nargs='+', default=['one-process', 'separate'],
+                    choices=['one-process', 'separate'])
+    ap.add_argument('--ir', type=size, default=(640, 400))
+    ap.add_argument('--rgb', type=size, default=(640, 480))
+    ap.add_argument('--fps', type=float, default=30.0)
+    ap.add_argument('--loop-frames', type=int, default=60)
+    ap.add_argument('--soak', type=float, default=0.0, help='seconds; RSS / fd sampling')
+    ap.add_argument('--out', type=Path,
+                    default=Path(__file__).resolve().parent / 'results' / 'live.json')
+    args = ap.parse_args()
+    env = demo_environment()
+    os.environ.update(env)
+    results = []
+    with tempfile.TemporaryDirectory(prefix='bench_live_') as tmp:
+        for graph in args.graphs:
+            r = run_graph(graph, args, env, Path(tmp) / graph)
+            results.append(r)
+            worst = min(v['fps'] for v in r['streams'].values()
+                        if v['count'] > 1)
+            drops = sum(v['dropped'] for v in r['streams'].values())
+            lat = r['latency_ms'].get('/camera/aligned/rgbi/image_raw', {})
+            print(f'{graph}: slowest stream {worst:.2f} fps, drops {drops}, aligned rgbi'
+                  f' latency p50/p95/p99 {lat.get("p50", 0):.0f}/{lat.get("p95", 0):.0f}/'
+                  f'{lat.get("p99", 0):.0f} ms, CPU {r["cores_total"]:.2f} cores '
+                  f'({", ".join(f"{n} {c:.2f}" for n, c in r["cores"].items())})')
+            for topic, v in sorted(r['streams'].items()):
+                print(f'  {topic:<34} {v["count"]:>6} {v["fps"]:>7.2f} fps {v["dropped"]:>5}'
+                      ' dropped')
+            if 'soak' in r:
+                print('  soak: ' + json.dumps(r['soak']))
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({
+        'machine': platform.machine(), 'cpus': os.cpu_count(),
+        'ir': args.ir, 'rgb': args.rgb, 'fps': args.fps, 'results': results}, indent=1) + '\n')
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -131,3 +131,45 @@ def test_depth_and_alignment_equal_the_separate_nodes_pipeline(session, tmp_path
                 np.testing.assert_array_equal(a, b)
             compared += 1
     assert compared >= 20
+
+
+def test_a_pushed_ir_calibration_and_live_parameters_reach_the_stages(ros_context, spinner,
+                                                                     tmp_path):
+    """In process: ir/set_camera_info (what calibration_service calls) changes the IR model
+    that depth/camera_info carries and the aligner is rebuilt with; a live matcher parameter
+    reaches the depth stage; a bad one is refused with the matcher's reason."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import CameraInfo
+    from sensor_msgs.srv import SetCameraInfo
+
+    from stereofas_ros.camera import Intrinsics
+    from stereofas_ros.nodes.acquisition import Acquisition
+    from stereofas_ros.ros.conversions import camera_info_from_model
+
+    acq = spinner.add(Acquisition(context=ros_context, parameter_overrides=[
+        Parameter('fps', value=10.0), Parameter('synthetic.loop_frames', value=4),
+        Parameter('rgb.camera_info_url', value=str(tmp_path / 'rgb.yaml')),
+        Parameter('ir.camera_info_url', value=str(tmp_path / 'ir.yaml'))]))
+    probe = spinner.add(Node('probe', context=ros_context))
+    infos: list[CameraInfo] = []
+    probe.create_subscription(CameraInfo, '/camera/depth/camera_info', infos.append,
+                              QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert wait_until(lambda: len(infos) > 2, 20.0)
+    model = acq.models['ir']
+    new = type(model)(Intrinsics(model.intrinsics.fx * 1.01, model.intrinsics.fy,
+                                 model.intrinsics.cx, model.intrinsics.cy, model.width,
+                                 model.height), model.distortion, model.name)
+    client = probe.create_client(SetCameraInfo, '/camera/ir/set_camera_info')
+    assert client.wait_for_service(timeout_sec=10.0)
+    fut = client.call_async(SetCameraInfo.Request(camera_info=camera_info_from_model(new)))
+    assert wait_until(fut.done, 10.0) and fut.result().success, fut.result()
+    assert wait_until(lambda: infos and infos[-1].k[0] == new.intrinsics.fx, 10.0)
+    assert wait_until(lambda: acq.align_stage.aligner is not None
+                      and acq.align_stage.aligner.ir_model.intrinsics == new.intrinsics, 10.0)
+    ok = acq.set_parameters([Parameter('block_size', value=13)])[0]
+    assert ok.successful, ok.reason
+    assert wait_until(lambda: acq.depth_stage is not None
+                      and acq.depth_stage.config.block_size == 13, 10.0)
+    bad = acq.set_parameters([Parameter('block_size', value=12)])[0]
+    assert not bad.successful and 'odd block_size' in bad.reason
+    assert acq.p['block_size'] == 13

@@ -1,6 +1,17 @@
 """The per-frame pipeline: the depth and alignment stages with their parameters, the image
-decoder, synchronisers. Live nodes and offline tools run frames through these alone."""
+decoder, synchronisers, and the health figures of the streams (/diagnostics). Live nodes and
+offline tools run frames through these alone."""
 
+from stereofas_ros.pipeline.health import (
+    Health,
+    HealthReport,
+    HealthRule,
+    Level,
+    StreamFigures,
+    StreamHealth,
+    cdr_header_stamp_ns,
+    judge,
+)
 from stereofas_ros.pipeline.images import (
     ENCODINGS,
     PixelFormat,
@@ -31,13 +42,21 @@ __all__ = [
     'ApproximateSynchronizer',
     'DepthStage',
     'ExactSynchronizer',
+    'Health',
+    'HealthReport',
+    'HealthRule',
+    'Level',
     'PipelineParams',
     'PixelFormat',
+    'StreamFigures',
+    'StreamHealth',
     'SyncedSet',
+    'cdr_header_stamp_ns',
     'check_model_size',
     'from_mapping',
     'image_array',
     'image_shape',
+    'judge',
     'make_synchronizer',
     'pixel_format',
     'rgb8',

@@ -24,6 +24,9 @@ FRAME_TOPICS = RAW_TOPICS + DEPTH_TOPICS + ALIGNED_TOPICS
 EXTRINSICS_TOPIC = 'extrinsics/ir_to_rgb'
 POINTS_TOPIC = 'aligned/points'
 KNOWN_TOPICS = FRAME_TOPICS + (EXTRINSICS_TOPIC, POINTS_TOPIC)
+# diagnostic_msgs/DiagnosticArray from every node (absolute: the ROS convention, one topic for
+# the whole graph); a recorder's 'auto' records it beside RECORDED_TOPICS.
+DIAGNOSTICS_TOPIC = '/diagnostics'
 # What a recorder's 'auto' records: every topic but the point cloud (6 MB a frame, derivable
 # from aligned depth + RGB + the calibration).
 RECORDED_TOPICS = FRAME_TOPICS + (EXTRINSICS_TOPIC,)

@@ -33,6 +33,7 @@ from stereofas_ros.ros.conversions import (
     numpy_to_image,
     transform_from_extrinsics,
 )
+from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.sources import (
@@ -95,6 +96,7 @@ SPECS = [
     Param('opencv.rgb_device', '0', 'colour device index or path', read_only=True),
     Param('opencv.ir_device', '1', 'IR device index or path', read_only=True),
     *qos_params('qos', 'reliable'),
+    *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 LIVE_SYNTHETIC = ('synthetic.material', 'synthetic.scene', 'synthetic.distance_m',
@@ -153,6 +155,11 @@ class CameraDriver(Node):
             self.create_service(SetCameraInfo, f'{s}/set_camera_info',
                                 lambda req, resp, s=s: self._on_set_camera_info(s, req, resp))
         self._publish_extrinsics()
+        # /diagnostics: capture-to-publish latency, expected rate fps, failed grabs as drops
+        self.diag = DiagnosticsPublisher.from_params(self, self.p)
+        self.diag_out = {s: self.diag.stream(f'{s}/image_raw', lambda: self.p['fps'],
+                                             lambda: self.errors)
+                         for s in ('rgb', 'ir', 'speckle')}
         self.timer = self.create_timer(1.0 / self.p['fps'], self._on_timer)
         self.get_logger().info(
             f'{self.p["source"]} source: rgb {self._sizes["rgb"]}, ir {self._sizes["ir"]} at'
@@ -239,6 +246,7 @@ class CameraDriver(Node):
         for s in ('rgb', 'ir', 'speckle'):
             self.pub_info[s].publish(infos['ir' if s == 'speckle' else s])
             self.pub_img[s].publish(images[s])
+            self.diag_out[s].tick(stamp)
 
     def _on_set_camera_info(self, stream: str, req, resp):
         try:

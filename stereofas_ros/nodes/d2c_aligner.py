@@ -34,6 +34,7 @@ from stereofas_ros.ros.conversions import (
     point_cloud_to_msg,
     stamp_to_ns,
 )
+from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
@@ -41,6 +42,7 @@ from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 IMAGES = ('depth', 'ir', 'rgb')
 # Each frame is paired with the camera_info of the same capture (they share its stamp).
 STREAMS = ('depth', 'depth_info', 'ir', 'rgb', 'rgb_info')
+DIAG_STREAM = 'aligned/depth/image_raw'  # the /diagnostics status of the aligned/* set
 
 SPECS = [
     Param('sync.slop', 0.0, 'pairing tolerance (s); 0: exact stamps (one capture, one stamp)',
@@ -52,6 +54,7 @@ SPECS = [
     *stage_params(AlignParams),
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort'),
+    *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 
@@ -91,6 +94,11 @@ class D2CAligner(Node):
                     for name in ('depth', 'ir', 'rgbi')}
         self.pub_info = self.create_publisher(CameraInfo, 'aligned/camera_info', qos)
         self.pub_points = self.create_publisher(PointCloud2, 'aligned/points', qos)
+        # /diagnostics: expected rate = rgb's; drops = frames the synchroniser lost + failed
+        self.diag = DiagnosticsPublisher.from_params(self, self.p)
+        self.diag_out = self.diag.stream(
+            DIAG_STREAM, dropped=lambda: max(self.sync.dropped.values()) + self.rejected)
+        self.diag.set_queue('sync', lambda: max(self.sync.pending.values()), DIAG_STREAM)
 
     # -- callbacks ------------------------------------------------------------------------
 
@@ -109,6 +117,8 @@ class D2CAligner(Node):
                                     throttle_duration_sec=5.0)
 
     def _on_message(self, stream: str, msg: Image | CameraInfo) -> None:
+        if stream == 'rgb':
+            self.diag_out.tick_input()
         for synced in self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg):
             try:
                 self._process(**synced.items)
@@ -130,9 +140,10 @@ class D2CAligner(Node):
         if self.stage.prepare(ir_model, rgb_model, self.extrinsics):
             self.get_logger().info('calibration changed: alignment rebuilt')
         rgb_img = rgb8(image_array(rgb, RGB_ENCODINGS, 'rgb/image_raw'), rgb.encoding)
-        out = self.stage.run(image_array(depth, DEPTH_ENCODINGS, 'depth/image_raw'),
-                             image_array(ir, IR_ENCODINGS, 'ir/image_raw'), rgb_img,
-                             ir_model, rgb_model, self.extrinsics)
+        with self.diag.stage('align', DIAG_STREAM):
+            out = self.stage.run(image_array(depth, DEPTH_ENCODINGS, 'depth/image_raw'),
+                                 image_array(ir, IR_ENCODINGS, 'ir/image_raw'), rgb_img,
+                                 ir_model, rgb_model, self.extrinsics)
         stamp, frame = rgb.header.stamp, rgb.header.frame_id
         self.pub['depth'].publish(numpy_to_image(out.depth_mm, DEPTH_ENCODING, stamp=stamp,
                                                  frame_id=frame))
@@ -147,6 +158,7 @@ class D2CAligner(Node):
             self.pub_points.publish(point_cloud_to_msg(cloud, POINT_FIELDS, stamp=stamp,
                                                        frame_id=frame))
         self.published += 1
+        self.diag_out.tick(stamp_to_ns(stamp))
 
     def _on_set_parameters(self, params):
         result = check_update(SPEC_BY_NAME, params)

@@ -9,6 +9,7 @@ session at launch. Each session folder (0700) holds ``bag/`` (metadata.yaml + MC
 from __future__ import annotations
 
 import importlib
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +20,16 @@ from std_srvs.srv import Trigger
 from stereofas_ros.bag import BagWriter, SequenceTracker
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
-from stereofas_ros.contract import RECORDED_TOPICS
+from stereofas_ros.contract import (
+    CAMERA_INFO,
+    DIAGNOSTICS_TOPIC,
+    IMAGE,
+    POINT_CLOUD,
+    RECORDED_TOPICS,
+)
 from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline import cdr_header_stamp_ns
+from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.pipeline_watch import PipelineWatch
 from stereofas_ros.ros.runner import run_node
@@ -68,6 +77,7 @@ SPECS = [
     Param('pipeline.align_node', 'd2c_aligner', 'the alignment node whose stage parameters'
           ' session.yaml records (empty: none)', read_only=True),
     *qos_params('qos', 'best_effort', depth=10),
+    *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 
@@ -100,6 +110,9 @@ class SessionRecorder(Node):
         self.last_summary = ''
         self.create_service(Trigger, 'recorder/start', self._on_start)
         self.create_service(Trigger, 'recorder/stop', self._on_stop)
+        # /diagnostics: per recorded topic, received rate, sequence drops, stamp-to-receive
+        self.diag = DiagnosticsPublisher.from_params(self, self.p)
+        self.diag_rx: dict[str, tuple[Any, bool]] = {}  # topic -> (stream, has a header)
         self.pipeline = PipelineWatch(self, {'depth': self.p['pipeline.depth_node'],
                                              'align': self.p['pipeline.align_node']})
         self.discovery = self.create_timer(1.0, self._discover)
@@ -138,6 +151,9 @@ class SessionRecorder(Node):
         self.session = None
         for sub in s.subscriptions.values():
             self.destroy_subscription(sub)
+        for topic in self.diag_rx:
+            self.diag.remove(self.diag.relative(topic))
+        self.diag_rx = {}
         stats = s.bag.stats
         drops = s.seq.summary()
         try:
@@ -184,7 +200,7 @@ class SessionRecorder(Node):
     def _wanted(self) -> list[str]:
         topics = [t for t in self.p['topics'] if t]
         if topics == ['auto']:
-            topics = list(RECORDED_TOPICS)
+            topics = [*RECORDED_TOPICS, DIAGNOSTICS_TOPIC]
         return [self.resolve_topic_name(t) for t in topics]
 
     def _discover(self) -> None:
@@ -223,6 +239,11 @@ class SessionRecorder(Node):
                 msg_class, topic, lambda data, info, t=topic: self._on_message(t, data, info),
                 qos, raw=True)
             self.get_logger().info(f'recording {topic} ({type_name})')
+            if topic != DIAGNOSTICS_TOPIC and qos.durability != DurabilityPolicy.TRANSIENT_LOCAL:
+                self.diag_rx[topic] = (
+                    self.diag.stream(self.diag.relative(topic),
+                                     dropped=partial(s.seq.dropped, topic)),
+                    type_name in (IMAGE, CAMERA_INFO, POINT_CLOUD))
 
     def _qos_for(self, publishers):
         """Sensor-data QoS, except latched topics (all publishers transient local)."""
@@ -242,6 +263,9 @@ class SessionRecorder(Node):
         key = bytes(gid['data']) if isinstance(gid, dict) and 'data' in gid else gid
         s.seq.observe(topic, key if key is not None else 'unknown',
                       info.get('publication_sequence_number'))
+        rx = self.diag_rx.get(topic)
+        if rx is not None:
+            rx[0].tick(cdr_header_stamp_ns(data) if rx[1] else None)
         try:
             s.bag.write(topic, self.get_clock().now().nanoseconds, data)
         except (StereofasError, OSError) as exc:

@@ -22,6 +22,7 @@ from stereofas_ros.depth import MatcherConfig, load_reference_png
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline import DepthStage, image_array, make_synchronizer
 from stereofas_ros.ros.conversions import model_from_camera_info, numpy_to_image, stamp_to_ns
+from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
@@ -47,6 +48,7 @@ SPECS = [
     *MATCHER_SPECS,
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort', depth=2),
+    *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 
@@ -85,6 +87,11 @@ class SpeckleDepthNode(Node):
         self.pub = self.create_publisher(Image, 'depth/image_raw', qos)
         self.pub_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
         self.create_service(Trigger, 'depth/reload_reference', self._on_reload)
+        # /diagnostics: expected rate = the input's; drops = unpaired inputs + failed frames
+        self.diag = DiagnosticsPublisher.from_params(self, self.p)
+        self.diag_out = self.diag.stream(
+            'depth/image_raw', dropped=lambda: max(self.sync.dropped.values()) + self.rejected)
+        self.diag.set_queue('sync', lambda: max(self.sync.pending.values()), 'depth/image_raw')
 
     # -- set-up ---------------------------------------------------------------------------
 
@@ -132,6 +139,8 @@ class SpeckleDepthNode(Node):
     # -- callbacks ------------------------------------------------------------------------
 
     def _push(self, stream: str, msg) -> None:
+        if stream in ('img', 'left'):
+            self.diag_out.tick_input()
         for synced in self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg):
             try:
                 self._process(synced.items)
@@ -146,14 +155,16 @@ class SpeckleDepthNode(Node):
         first = items['img'] if self.mono else items['left']
         right = None if self.mono else image_array(items['right'], SPECKLE_ENCODINGS,
                                                    'right/image_raw')
-        result = stage.run(model_from_camera_info(info, 'ir'),
-                           image_array(first, SPECKLE_ENCODINGS, 'image_raw'), right)
+        with self.diag.stage('depth', 'depth/image_raw'):
+            result = stage.run(model_from_camera_info(info, 'ir'),
+                               image_array(first, SPECKLE_ENCODINGS, 'image_raw'), right)
         header = first.header
         self.pub.publish(numpy_to_image(result.depth_mm, DEPTH_ENCODING, stamp=header.stamp,
                                         frame_id=header.frame_id))
         info.header = header
         self.pub_info.publish(info)
         self.published += 1
+        self.diag_out.tick(stamp_to_ns(header.stamp))
 
     def _on_reload(self, _req, resp):
         before = self.projector

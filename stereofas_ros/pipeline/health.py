@@ -37,6 +37,7 @@ from collections.abc import Callable, Iterator
 from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from typing import Literal
 
 import numpy as np
 
@@ -393,7 +394,7 @@ def cdr_header_stamp_ns(data: bytes) -> int | None:
     None when ``data`` is too short or not CDR."""
     if len(data) < 12 or data[0] != 0 or data[1] not in (0, 1):
         return None
-    order = 'little' if data[1] == 1 else 'big'
+    order: Literal['little', 'big'] = 'little' if data[1] == 1 else 'big'
     sec = int.from_bytes(data[4:8], order, signed=True)
     nsec = int.from_bytes(data[8:12], order)
     return sec * 1_000_000_000 + nsec

@@ -22,7 +22,7 @@ module owns the publisher and the message layout. A node (the separate ones, or 
 ``stream``, ``stage``, ``set_queue``, ``count_drop`` and ``remove`` are thread-safe and cheap
 (a lock and a deque append). Each status is named ``<node name>: <group>`` (e.g.
 ``camera_driver: rgb/image_raw``), its hardware_id is the node's namespace (the camera), and its
-key-values are, as text: ``rate_hz``, ``expected_hz``, ``input_hz`` (when measured), ``count``,
+key-values are, as text: ``rate_hz``, ``expected_hz``, ``input_hz`` (of an input), ``count``,
 ``dropped``, ``latency_p50_ms``, ``latency_p95_ms``, ``stage_<name>_p50_ms``,
 ``stage_<name>_p95_ms``, ``queue_<name>`` and ``cpu_percent`` (the process, % of one core); an
 unknown figure is ''. Levels: see ``stereofas_ros.pipeline.health``.
@@ -65,9 +65,8 @@ def _text(value: float | None, digits: int = 2) -> str:
 def status_from_figures(f: StreamFigures, node_name: str, hardware_id: str,
                         cpu_percent: float | None) -> DiagnosticStatus:
     """One DiagnosticStatus (see the module docstring for its keys)."""
-    values = [('rate_hz', _text(f.rate_hz)), ('expected_hz', _text(f.expected))]
-    if f.input_hz is not None:
-        values.append(('input_hz', _text(f.input_hz)))
+    values = [('rate_hz', _text(f.rate_hz)), ('expected_hz', _text(f.expected)),
+              ('input_hz', _text(f.input_hz))]
     lat = f.latency_ms
     values += [('count', str(f.count)), ('dropped', str(f.dropped)),
                ('latency_p50_ms', _text(lat[0] if lat else None)),

@@ -151,6 +151,17 @@ def test_rate_meter_before_and_after_messages():
     assert meter.rate_hz(20 * S) == 0.0  # the window has emptied
 
 
+def test_a_slow_stream_is_measured_over_its_last_ten_messages():
+    meter = RateMeter(2 * S)
+    jitter = [0, 300, -200, 100, 0, -300, 200, 0, 100, -100, 300, 0]  # ms, arrival times
+    for k, j in enumerate(jitter):
+        meter.tick(k * S // 2 + j * MS)
+    # the last 2 s hold 4 messages (2.1 Hz with this jitter); the last 10 give 1.9 Hz
+    assert meter.rate_hz(11 * S // 2 + 100 * MS) == pytest.approx(9 / 4.7)
+    # silent for longer than the window: 0, not the last rate
+    assert meter.rate_hz(8 * S + 100 * MS) == 0.0
+
+
 def test_windowed_percentiles_forget_old_samples():
     w = WindowedSamples(2 * S)
     for k in range(1, 101):

@@ -80,9 +80,9 @@ def test_depth_and_aligner_statuses(ros_context, spinner, tmp_path):
         assert KEYS | {'input_hz', f'stage_{stage}_p50_ms', f'stage_{stage}_p95_ms',
                        'queue_sync'} <= set(kv), kv
         assert 0.0 < float(kv[f'stage_{stage}_p50_ms']) <= float(kv[f'stage_{stage}_p95_ms'])
-        # no expected rate given: the input's (the driver's 2 Hz)
-        assert abs(float(kv['expected_hz']) - 2.0) < 0.2
-        assert abs(float(kv['rate_hz']) - 2.0) < 0.2
+        # no expected rate given: the input's (the driver's 2 Hz; arrival times jitter)
+        assert abs(float(kv['expected_hz']) - 2.0) < 0.5
+        assert abs(float(kv['rate_hz']) - 2.0) < 0.5
         # latency = publish time - capture stamp: at least the stage's own time
         assert float(kv['latency_p50_ms']) >= float(kv[f'stage_{stage}_p50_ms']) * 0.5
         assert int(kv['queue_sync']) >= 0

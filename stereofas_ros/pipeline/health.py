@@ -21,9 +21,10 @@ and once a period :meth:`Health.report`, which :func:`judge` turns into a level:
 - OK otherwise.
 
 Rates are messages per second over the last ``window_s`` (``(n - 1) / (t_last - t_first)`` of
-the n messages in the window, as ``ros2 topic hz``), on the monotonic clock. A stream's
-expected rate is given (a number or a callable read at each report) or, when it is not, the
-rate of its input (:meth:`StreamHealth.tick_input`): a stage that loses frames shows it.
+the n messages in the window, as ``ros2 topic hz``; at least the last 10 messages), on the
+monotonic clock. A stream's expected rate is given (a number or a callable read at each
+report) or, when it is not, the rate of its input (:meth:`StreamHealth.tick_input`): a stage
+that loses frames shows it.
 CPU is the process's CPU time over wall time since the previous report, in percent of one
 core.
 """
@@ -119,7 +120,13 @@ class WindowedSamples:
 
 
 class RateMeter:
-    """Messages per second over a sliding window of ``window_ns``."""
+    """Messages per second over a sliding window of ``window_ns`` (on the receive / publish
+    clock). A window holding fewer than ``MIN_TICKS`` messages is topped up with older ones
+    (up to ``HORIZON_WINDOWS`` windows back), so that slow streams are measured over several
+    periods rather than over two or three jittery ones."""
+
+    MIN_TICKS = 10
+    HORIZON_WINDOWS = 5
 
     def __init__(self, window_ns: int) -> None:
         self.window_ns = int(window_ns)
@@ -136,12 +143,19 @@ class RateMeter:
         self.last_ns = now_ns
 
     def rate_hz(self, now_ns: int) -> float | None:
-        """(n - 1) / (t_last - t_first) of the n ticks in the window; 0.0 when fewer than two
-        are left a window after the first tick; None before (nothing measured yet)."""
-        while self._times and self._times[0] <= now_ns - self.window_ns:
-            self._times.popleft()
-        if len(self._times) >= 2 and self._times[-1] > self._times[0]:
-            return (len(self._times) - 1) * 1e9 / (self._times[-1] - self._times[0])
+        """(n - 1) / (t_last - t_first) of the n ticks measured; 0.0 once silent for longer
+        than the window (and two periods), or when fewer than two ticks are left a window
+        after the first; None before that (nothing measured yet)."""
+        times = self._times
+        while times and times[0] <= now_ns - self.HORIZON_WINDOWS * self.window_ns:
+            times.popleft()
+        while len(times) > self.MIN_TICKS and times[0] <= now_ns - self.window_ns:
+            times.popleft()
+        if len(times) >= 2 and times[-1] > times[0]:
+            rate = (len(times) - 1) * 1e9 / (times[-1] - times[0])
+            if now_ns - times[-1] > max(self.window_ns, 2e9 / rate):
+                return 0.0
+            return rate
         if self.first_ns is None or now_ns - self.first_ns < self.window_ns:
             return None
         return 0.0

@@ -17,9 +17,18 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <exec_depend>python3-rosbags</exec_depend>
+  <!-- rosbags has a pip key only; mcap (runtime) and import-linter (a test) have no rosdep
+       key at all: pip install mcap import-linter (README "Install"). -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
 
+  <!-- Every import of test/ (setup.py extras_require['test'] lists the same for pip). -->
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-pytest-timeout</test_depend>
+  <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-catkin-pkg-modules</test_depend>
+  <test_depend>mcap-ros2-support</test_depend>
+  <test_depend>builtin_interfaces</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

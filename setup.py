@@ -37,6 +37,11 @@ setup(
     install_requires=['numpy', 'opencv-python-headless', 'PyYAML', 'rosbags>=0.11,<0.12',
                       'mcap>=1.6,<2'],
     extras_require={
+        # What the test suite imports or runs; with 'pytest' here `colcon test` runs pytest
+        # (without it colcon falls back to unittest and finds 0 tests). package.xml has the
+        # rosdep keys of the same list.
+        'test': ['pytest', 'pytest-timeout', 'hypothesis', 'mcap-ros2-support', 'catkin-pkg',
+                 'import-linter'],
         # ROS 2 "kilted" from PyPI wheels, for machines without a system ROS 2.
         'ros': [
             'ros-rclpy', 'ros-sensor-msgs', 'ros-std-srvs', 'ros-geometry-msgs',

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import random
+import shutil
 import tempfile
 import threading
 import time
@@ -15,7 +16,13 @@ os.environ.setdefault('ROS_DOMAIN_ID', str(random.Random().randint(1, 100)))
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 os.environ.setdefault('ROS_LOG_DIR', os.path.join('/tmp', f'stereofas_test_logs_{os.getpid()}'))
 # Nodes write calibration to $ROS_HOME by default: keep the user's ~/.ros out of the tests.
-os.environ['ROS_HOME'] = tempfile.mkdtemp(prefix='stereofas_test_home_')
+# The folder goes at the end of the run (pytest_unconfigure).
+ROS_HOME = tempfile.mkdtemp(prefix='stereofas_test_home_')
+os.environ['ROS_HOME'] = ROS_HOME
+
+
+def pytest_unconfigure(config) -> None:
+    shutil.rmtree(ROS_HOME, ignore_errors=True)
 
 
 def _apply_dds() -> None:

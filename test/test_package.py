@@ -4,6 +4,7 @@ the core imports no ROS."""
 from __future__ import annotations
 
 import ast
+import importlib.metadata
 import json
 import os
 import re
@@ -25,6 +26,27 @@ PURE = ('contract', 'errors', 'files', 'camera', 'depth', 'align', 'calibration'
 NODE_NAMES = ['camera_driver', 'speckle_depth', 'd2c_aligner', 'calibration_service',
               'session_recorder', 'bag_replay']
 SUBPROCESS_TIMEOUT = 120  # s; a guard against hangs, not a performance assertion
+
+
+def editable_install() -> tuple[Path | None, str]:
+    """The checkout that this interpreter's installed stereofas_ros is an editable install of
+    (PEP 610 ``direct_url.json``), or None; and what is installed instead, for a skip reason.
+
+    Read once, at import (before any test runs): the project's ``make`` venv has an editable
+    install of its checkout; under colcon the package comes from ``install/`` (not editable)."""
+    try:
+        dist = importlib.metadata.distribution('stereofas_ros')
+    except importlib.metadata.PackageNotFoundError:
+        return None, 'no installed stereofas_ros'
+    raw = dist.read_text('direct_url.json')
+    info = json.loads(raw) if raw else {}
+    url = info.get('url', '')
+    if not (info.get('dir_info', {}).get('editable') and url.startswith('file://')):
+        return None, f'a non-editable stereofas_ros ({dist.locate_file("")})'
+    return Path(url.removeprefix('file://')).resolve(), f'an editable install of {url}'
+
+
+EDITABLE, EDITABLE_WHAT = editable_install()
 
 
 # -------------------------------------------------------------------------- package.xml
@@ -178,6 +200,8 @@ def test_installed_copy_finds_its_share_dir(installed):
     assert Path(out['pattern']).resolve().is_relative_to(installed['site'].resolve())
 
 
+@pytest.mark.skipif(EDITABLE != REPO, reason=f"needs the project venv's editable install of"
+                    f' {REPO} (make venv); this interpreter has {EDITABLE_WHAT}')
 def test_pip_install_into_a_prefix_left_the_editable_install_alone(installed):
     proc = subprocess.run(
         [sys.executable, '-c', 'import stereofas_ros; print(stereofas_ros.__file__)'],
@@ -233,9 +257,11 @@ def test_is_ros_module_helper():
 def test_import_linter_contracts_hold():
     """The layering of pyproject.toml ([tool.importlinter]) and the no-ROS rule of the pure
     packages, checked by import-linter itself."""
-    exe = Path(sys.executable).with_name('lint-imports')
-    proc = subprocess.run([str(exe), '--no-cache'], capture_output=True, text=True, cwd=REPO,
-                          timeout=SUBPROCESS_TIMEOUT)
+    pytest.importorskip('importlinter', reason='import-linter is not installed (pip-only:'
+                        ' pip install import-linter)')
+    code = 'import sys; from importlinter.cli import lint_imports_command as c; sys.exit(c())'
+    proc = subprocess.run([sys.executable, '-c', code, '--no-cache'], capture_output=True,
+                          text=True, cwd=REPO, timeout=SUBPROCESS_TIMEOUT)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'Contracts: 2 kept, 0 broken' in proc.stdout
 
@@ -271,3 +297,33 @@ def test_readme_python_example_runs_without_ros():
     assert proc.returncode == 0, proc.stderr
     loaded = json.loads(proc.stdout.strip().splitlines()[-1])
     assert [n for n in loaded if _is_ros_module(n)] == []
+
+
+# ------------------------------------------------------------------------- test harness
+
+def test_conftest_removes_its_ros_home(tmp_path):
+    """test/conftest.py gives a run its own $ROS_HOME in the temp dir, and removes it when the
+    run ends (it used to leave an empty stereofas_test_home_* behind on every run)."""
+    tests = tmp_path / 'tests'
+    tests.mkdir()
+    (tmp_path / 'pytest.ini').write_text('[pytest]\n')
+    shutil.copy(REPO / 'test' / 'conftest.py', tests / 'conftest.py')
+    (tests / 'test_home.py').write_text(
+        'import os\n\n\n'
+        'def test_home():\n'
+        "    home = os.environ['ROS_HOME']\n"
+        "    assert os.path.dirname(home) == os.environ['TMPDIR'], home\n"
+        "    assert os.path.basename(home).startswith('stereofas_test_home_'), home\n"
+        "    with open(os.path.join(home, 'written_by_a_node'), 'w') as f:\n"
+        "        f.write('x')\n")
+    tmp = tmp_path / 'tmp'
+    tmp.mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp),
+               PYTHONPATH=os.pathsep.join(filter(None, [str(REPO),
+                                                        os.environ.get('PYTHONPATH')])))
+    proc = subprocess.run([sys.executable, '-m', 'pytest', '-q', '-p', 'no:cacheprovider',
+                           str(tests)], capture_output=True, text=True, cwd=tmp_path, env=env,
+                          timeout=SUBPROCESS_TIMEOUT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert '1 passed' in proc.stdout
+    assert sorted(p.name for p in tmp.iterdir()) == []

@@ -269,6 +269,24 @@ def test_bag_info_of_a_sqlite3_bag(tmp_path):
     assert info['duration_s'] == pytest.approx(0.9)
 
 
+def test_bag_info_into_a_closed_pipe_ends_quietly(tmp_path):
+    """`stereofas bag info BAG | head`: the reader closes the pipe before the output is
+    written. Exit status 141 (as SIGPIPE gives `ls | head`), no BrokenPipeError traceback."""
+    bag = tmp_path / 'bag'
+    write_bag(bag, n=3)
+    proc = subprocess.Popen([sys.executable, '-m', 'stereofas_ros.cli', 'bag', 'info', str(bag)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before the CLI (still importing) writes a byte
+    try:
+        stderr = proc.stderr.read().decode()
+        code = proc.wait(timeout=120)
+    finally:
+        proc.kill()
+        proc.stderr.close()
+    assert code == 141, stderr
+    assert stderr == ''
+
+
 # ------------------------------------------------------------------------------ repair
 
 def test_repair_of_a_complete_bag_changes_nothing(tmp_path, session_bag):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -26,10 +27,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# The exit status of a process that SIGPIPE ended (128 + 13), as for `ls | head`.
+EXIT_BROKEN_PIPE = 141
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, so that a closed pipe is seen below and not at exit
+        return code
+    except BrokenPipeError:
+        # `stereofas bag info BAG | head`: the reader is gone. Point stdout at /dev/null so
+        # that the interpreter's own flush at exit does not complain again (the Python
+        # documentation's recipe, "Note on SIGPIPE").
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
     except StereofasError as exc:
         print(f'stereofas {args.command}: error: {exc}', file=sys.stderr)
         return 2

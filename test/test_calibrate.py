@@ -265,6 +265,18 @@ def _detections(board, camera, poses, frame=rgb_frame):
 RING = CASES['circles'][0]
 
 
+def test_no_views_says_so():
+    """calibration/calibrate before any capture: '0 views' and the min_views needed, not a
+    complaint about image sizes ('expected one image size over all views, got []')."""
+    for gates, need in ((QualityGates(), 10), (QualityGates(min_views=12), 12)):
+        with pytest.raises(CalibrationError) as info:
+            calibrate_views([], [], gates=gates)
+        assert str(info.value) == (f'ir: expected at least {need} views (min_views; 3 to'
+                                   ' calibrate at all), got 0 views')
+    with pytest.raises(CalibrationError, match=r'^cam: expected .* got 0 views$'):
+        calibrate_mono([], (640, 480), name='cam')
+
+
 def test_fronto_parallel_views_are_refused(tmp_path):
     poses = []
     for k, (x, y) in enumerate([(-0.2, -0.14), (-0.1, -0.12), (-0.02, -0.13), (-0.21, -0.06),

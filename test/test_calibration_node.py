@@ -22,7 +22,8 @@ from stereofas_ros.camera import (
     save_camera_model,
 )
 from stereofas_ros.depth import load_reference_png
-from stereofas_ros.nodes.calibration_service import CalibrationService
+from stereofas_ros.errors import StereofasError
+from stereofas_ros.nodes.calibration_service import CalibrationService, reference_z0
 from stereofas_ros.nodes.camera_driver import CameraDriver
 from stereofas_ros.sources import SceneKind, SyntheticCamera, SyntheticConfig
 
@@ -191,6 +192,85 @@ def test_driver_that_does_not_answer(ros_context, spinner, mt_spinner, tmp_path)
     resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
     assert not resp.success and 'set_camera_info' in resp.message
     assert not (tmp_path / 'calib').exists() or not any((tmp_path / 'calib').iterdir())
+
+
+def test_calibrate_without_views_and_with_a_wrong_size(ros_context, spinner, mt_spinner,
+                                                        tmp_path):
+    """No views: says 0 views and the min_views needed. Views at another size than the
+    driver's IR stream: 'an IR calibration' (not 'a ir calibration'), nothing pushed."""
+    spinner.add(CameraDriver(context=ros_context, parameter_overrides=[
+        Parameter('synthetic.scene', value='plane'), Parameter('fps', value=5.0),
+        Parameter('ir.width', value=320), Parameter('ir.height', value=200),
+        Parameter('rgb.camera_info_url', value=str(tmp_path / 'driver' / 'rgb.yaml')),
+        Parameter('ir.camera_info_url', value=str(tmp_path / 'driver' / 'ir.yaml'))]))
+    calib = mt_spinner.add(CalibrationService(context=ros_context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path / 'calib')), Parameter('min_views', value=4)]))
+    client = spinner.add(Node('client', context=ros_context))
+    resp = call(client, '/camera/calibration/calibrate')
+    assert not resp.success
+    assert resp.message == ('calibration failed: ir: expected at least 4 views (min_views; 3 to'
+                            ' calibrate at all), got 0 views')
+    give_views(calib)  # 640x400 IR views
+    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
+    assert not resp.success
+    assert resp.message.startswith('the driver would refuse the ir calibration: expected an IR'
+                                   ' calibration for 320x200, got 640x400; nothing was pushed'), \
+        resp.message
+    assert not (tmp_path / 'calib').exists()
+
+
+def test_reference_z0_comes_from_the_wall():
+    fb = "the synthetic wall's distance, the driver's synthetic.distance_m"
+    assert reference_z0(0.0, 0.6, 0.5) == (0.5, fb)
+    assert reference_z0(0.5005, 0.6, 0.5) == (0.5, fb)
+    with pytest.raises(StereofasError) as info:
+        reference_z0(0.6, 0.6, 0.5)
+    assert str(info.value) == ('expected the wall at reference.z0_m = 0.6 m, got the synthetic'
+                               ' wall at synthetic.distance_m = 0.5 m: set one to the other')
+    # A real camera: the wall's distance is not known; the reply says where it must stand.
+    z0, why = reference_z0(0.0, 0.6, None)
+    assert z0 == 0.6 and why.startswith("the projector YAML's z0: the wall must stand")
+    assert reference_z0(0.7, 0.6, None) == (
+        0.7, 'reference.z0_m: the wall must stand at this distance')
+
+
+def test_capture_reference_labels_the_synthetic_wall(ros_context, spinner, mt_spinner,
+                                                     tmp_path):
+    """Defaults: the synthetic wall stands at synthetic.distance_m = 0.5 m, the projector YAML
+    says z0 = 0.6 m. The reference is labelled 0.5 m; a reference.z0_m of 0.6 m, or a
+    synthetic scene that is not a wall, is refused and leaves the file alone."""
+    driver = spinner.add(CameraDriver(context=ros_context, parameter_overrides=[
+        Parameter('synthetic.scene', value='plane'),
+        Parameter('rgb.camera_info_url', value=str(tmp_path / 'rgb.yaml')),
+        Parameter('ir.camera_info_url', value=str(tmp_path / 'ir.yaml'))]))
+    calib = mt_spinner.add(CalibrationService(context=ros_context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path / 'calib')),
+        Parameter('reference.frames', value=3)]))
+    client = spinner.add(Node('client', context=ros_context))
+    assert load_projector(default_rig_dir() / 'projector.yaml').z0_m == 0.6
+    assert driver.get_parameter('synthetic.distance_m').value == 0.5
+    resp = call(client, '/camera/calibration/capture_reference')
+    assert resp.success, resp.message
+    assert "z0 = 0.5 m (the synthetic wall's distance" in resp.message
+    written = tmp_path / 'calib' / 'projector.yaml'
+    assert load_projector(written).z0_m == 0.5
+    before = written.read_bytes()
+
+    calib.set_parameters([Parameter('reference.z0_m', value=0.6)])
+    resp = call(client, '/camera/calibration/capture_reference')
+    assert not resp.success
+    assert resp.message == ('reference not captured: expected the wall at reference.z0_m ='
+                            ' 0.6 m, got the synthetic wall at synthetic.distance_m = 0.5 m:'
+                            ' set one to the other')
+    calib.set_parameters([Parameter('reference.z0_m', value=0.0)])
+    driver.set_parameters([Parameter('synthetic.scene', value='face')])
+    resp = call(client, '/camera/calibration/capture_reference')
+    assert not resp.success
+    assert resp.message == ("reference not captured: expected the synthetic camera to show a"
+                            " wall (scene 'plane'), got scene 'face': set synthetic.scene:=plane"
+                            ' on /camera/camera_driver')
+    assert written.read_bytes() == before
 
 
 def _capture_reference(ros_context, spinner, mt_spinner, tmp_path, frames: int):

@@ -99,6 +99,10 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
     than 3 views, a numerical failure: then with the degenerate-pose reason if that is why);
     otherwise gates that fail are listed in ``reasons``.
     """
+    if not detections:
+        raise CalibrationError(
+            f'{name}: expected at least {gates.min_views} views (min_views; 3 to calibrate at'
+            ' all), got 0 views')
     found = [i for i, d in enumerate(detections) if d.ok and len(d) >= 4]
     not_found = tuple(i for i in range(len(detections)) if i not in set(found))
     if image_size is None:

@@ -9,6 +9,12 @@ the YAMLs and publishes ``extrinsics/ir_to_rgb``), ``calibration/reset`` and
 reference image and writes the projector YAML). A calibration that fails its quality gates
 leaves every file as it was.
 
+The reference is labelled with the distance of the wall it was taken of. When the driver
+(``driver_node``) runs the synthetic camera, its wall's ``synthetic.distance_m`` is that
+distance: it labels the reference, and a ``reference.z0_m`` that disagrees with it (or a
+synthetic scene that is no wall) is refused. Otherwise the label is ``reference.z0_m`` or the
+projector YAML's z0, and the reply says the wall must stand there.
+
 The push is all or nothing: both calibrations are first checked as the driver checks them
 (the CameraInfo parsed and validated: K, D, size against the stream's), and the driver's
 calibrations in force are remembered from ``ir/camera_info`` and ``rgb/camera_info``. If the
@@ -25,8 +31,10 @@ from dataclasses import replace
 from pathlib import Path
 
 from geometry_msgs.msg import TransformStamped
+from rcl_interfaces.srv import GetParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
@@ -73,13 +81,38 @@ SPECS = [
           range=(0.1, 120.0)),
     Param('reference.frames', 30, 'speckle frames averaged into the reference', range=(1, 1000)),
     Param('reference.z0_m', 0.0, 'distance of the wall for the reference (m); 0: the'
-          ' projector YAML z0', range=(0.0, 10.0)),
+          " synthetic driver's wall distance, else the projector YAML z0", range=(0.0, 10.0)),
+    Param('driver_node', 'camera_driver', 'the driver node (relative to the namespace) whose'
+          ' synthetic wall distance labels the reference', read_only=True),
     Param('projector_file', '', 'projector YAML giving the baseline; empty: the default rig',
           read_only=True),
     *qos_params('sub_qos', 'best_effort', depth=5),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 STREAMS = ('ir', 'rgb')  # the order of the pushes to the driver
+WALL_TOLERANCE_M = 1e-3  # reference.z0_m and the synthetic wall agree within this
+WALL_PARAMS = ('source', 'synthetic.scene', 'synthetic.distance_m')  # of the driver
+
+
+def reference_z0(requested_m: float, projector_z0_m: float, wall_m: float | None
+                 ) -> tuple[float, str]:
+    """The z0 (m) that labels a speckle reference, and where it comes from (for the reply).
+
+    requested_m: the ``reference.z0_m`` parameter (0: not set); projector_z0_m: the projector
+    YAML's z0; wall_m: the distance of the wall that the synthetic camera shows (None: not
+    known, e.g. a real camera). Raises :class:`StereofasError` if ``requested_m`` and the
+    wall disagree.
+    """
+    if wall_m is None:
+        if requested_m:
+            return requested_m, 'reference.z0_m: the wall must stand at this distance'
+        return projector_z0_m, ("the projector YAML's z0: the wall must stand at this distance"
+                                " (or set reference.z0_m to the wall's)")
+    if requested_m and abs(requested_m - wall_m) > WALL_TOLERANCE_M:
+        raise StereofasError(
+            f'expected the wall at reference.z0_m = {requested_m:g} m, got the synthetic wall'
+            f' at synthetic.distance_m = {wall_m:g} m: set one to the other')
+    return wall_m, "the synthetic wall's distance, the driver's synthetic.distance_m"
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -139,6 +172,8 @@ class CalibrationService(Node):
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', LATCHED)
         self.clients_ = {s: self.create_client(SetCameraInfo, f'{s}/set_camera_info',
                                                callback_group=data) for s in ('ir', 'rgb')}
+        self.driver_params = self.create_client(
+            GetParameters, f'{self.p["driver_node"]}/get_parameters', callback_group=data)
         for name, cb in (('capture', self._on_capture), ('calibrate', self._on_calibrate),
                          ('reset', self._on_reset),
                          ('capture_reference', self._on_capture_reference)):
@@ -274,7 +309,7 @@ class CalibrationService(Node):
             return str(exc)
         w, h = int(current.width), int(current.height)
         if (model.width, model.height) != (w, h):
-            return (f'expected a {stream} calibration for {w}x{h}, got'
+            return (f'expected an {stream.upper()} calibration for {w}x{h}, got'
                     f' {model.width}x{model.height}')
         return ''
 
@@ -350,15 +385,42 @@ class CalibrationService(Node):
         resp.success, resp.message = True, f'{n} views dropped'
         return resp
 
+    def _driver_wall(self) -> float | None:
+        """The distance (m) of the wall that the driver's synthetic camera shows; None if the
+        driver is not synthetic or does not answer. Raises :class:`StereofasError` if its
+        synthetic scene is not a wall."""
+        client, timeout = self.driver_params, float(self.p['timeout_s'])
+        if not client.wait_for_service(timeout_sec=min(2.0, timeout)):
+            return None
+        waiter = _Waiter()
+        client.call_async(GetParameters.Request(names=list(WALL_PARAMS))).add_done_callback(
+            lambda f: waiter.set(f.result()))
+        answer = waiter.wait(timeout)
+        if answer is None or len(answer.values) != len(WALL_PARAMS):
+            return None
+        source, scene, distance = (parameter_value_to_python(v) for v in answer.values)
+        if source != 'synthetic' or distance is None:
+            return None
+        if scene != 'plane':
+            driver = self.resolve_service_name(client.srv_name).rsplit('/', 1)[0]
+            raise StereofasError(f"expected the synthetic camera to show a wall (scene 'plane'),"
+                                 f' got scene {scene!r}: set synthetic.scene:=plane on {driver}')
+        return float(distance)
+
     def _on_capture_reference(self, _req, resp):
         try:
             proj = load_projector(self.p['projector_file']
                                   or default_rig_dir() / 'projector.yaml')
-            if self.p['reference.z0_m']:
-                proj = replace(proj, z0_m=float(self.p['reference.z0_m']))
         except StereofasError as exc:
             resp.success, resp.message = False, f'no projector calibration: {exc}'
             return resp
+        try:
+            z0, why_z0 = reference_z0(float(self.p['reference.z0_m']), proj.z0_m,
+                                      self._driver_wall())
+        except StereofasError as exc:
+            resp.success, resp.message = False, f'reference not captured: {exc}'
+            return resp
+        proj = replace(proj, z0_m=z0)
         want = int(self.p['reference.frames'])
         with self._lock:
             self._speckle, self._speckle_want = [], want
@@ -378,8 +440,8 @@ class CalibrationService(Node):
             resp.success, resp.message = False, f'reference not written: {exc}'
             return resp
         resp.success = True
-        resp.message = (f'reference from {len(frames)} frames at z0 = {proj.z0_m:g} m written'
-                        f' to {path} (and reference.png beside it)')
+        resp.message = (f'reference from {len(frames)} frames at z0 = {proj.z0_m:g} m'
+                        f' ({why_z0}) written to {path} (and reference.png beside it)')
         return resp
 
     def _on_set_parameters(self, params):

@@ -29,6 +29,9 @@
   <test_depend>python3-catkin-pkg-modules</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>builtin_interfaces</test_depend>
+  <!-- test_package.py pip-installs a copy into a prefix (no build isolation). -->
+  <test_depend>python3-pip</test_depend>
+  <test_depend>python3-setuptools</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -15,6 +15,7 @@ from stereofas_ros.pipeline import (
     SyncedSet,
     make_synchronizer,
 )
+from stereofas_ros.pipeline.sync import RESET_AFTER_NS
 
 STREAMS = ('depth', 'ir', 'rgb')
 MS = 1_000_000
@@ -225,6 +226,121 @@ def test_approximate_with_zero_slop_pairs_equal_stamps_like_exact():
     assert [s.stamp_ns for s in approx] == [s.stamp_ns for s in exact]
 
 
+# ------------------------------------------------------------------- time going backwards
+
+PERIOD = 33 * MS
+LOOP = [1_000_000_000 + i * PERIOD for i in range(30)]  # one pass of a replayed bag
+
+
+def replayed(passes: int, rng: random.Random, lag: int) -> list[tuple[str, int, int]]:
+    """(stream, stamp, pass) of a loop played ``passes`` times: captures in order, each
+    message delayed by up to ``lag`` captures at random (each stream keeps its own order)."""
+    captures = [(t, k) for k in range(passes) for t in LOOP]
+    arrival = sorted((n + rng.uniform(0, lag), j) for n in range(len(captures))
+                     for j in range(len(STREAMS)))
+    per_stream = {s: list(captures) for s in STREAMS}  # each stream in capture order
+    out = []
+    for _, j in arrival:
+        t, k = per_stream[STREAMS[j]].pop(0)
+        out.append((STREAMS[j], t, k))
+    return out
+
+
+def by_pass(sync, arrivals) -> tuple[list[list[int]], list]:
+    sets: list[list[int]] = [[] for _ in range(1 + max(k for *_, k in arrivals))]
+    resets = []
+    for stream, stamp, k in arrivals:
+        for synced in sync.push(stream, stamp, (stream, stamp)):
+            assert synced.items == {n: (n, t) for n, t in synced.stamps.items()}
+            sets[k].append(synced.stamp_ns)
+        reset = sync.take_reset()
+        if reset is not None:
+            resets.append(reset)
+    return sets, resets
+
+
+@pytest.mark.parametrize('make', [lambda: ExactSynchronizer(STREAMS),
+                                  lambda: ApproximateSynchronizer(STREAMS, slop_ns=5 * MS)],
+                         ids=['exact', 'approximate'])
+def test_a_loop_replayed_three_times_keeps_emitting_on_every_pass(make):
+    sync = make()
+    sets, resets = by_pass(sync, replayed(3, random.Random(0), lag=0))
+    assert sets == [LOOP, LOOP, LOOP]  # in order: nothing is lost, not even at the jumps
+    assert sync.resets == 2 and [r.count for r in resets] == [1, 2]
+    first = resets[0]
+    assert (first.stream, first.newest_ns, first.stamp_ns, first.cleared) == (
+        STREAMS[0], LOOP[-1], LOOP[0], 0)
+    assert 'time went back 0.957 s on depth' in first.describe()
+    assert sync.take_reset() is None  # handed out once
+
+
+@pytest.mark.parametrize('make', [lambda: ExactSynchronizer(STREAMS),
+                                  lambda: ApproximateSynchronizer(STREAMS, slop_ns=5 * MS)],
+                         ids=['exact', 'approximate'])
+@pytest.mark.parametrize('seed', range(5))
+def test_a_loop_with_streams_lagging_each_other_resets_once_per_pass(make, seed):
+    """Messages delayed by up to 3 captures: the first stream to jump back resets, the others
+    follow without a second reset; only the frames around each jump may be lost."""
+    sync = make()
+    sets, resets = by_pass(sync, replayed(3, random.Random(seed), lag=3))
+    assert sync.resets == 2 and len(resets) == 2
+    for k, emitted in enumerate(sets):
+        assert emitted == sorted(set(emitted)) and set(emitted) <= set(LOOP)
+        assert len(emitted) >= len(LOOP) - 4, (k, len(emitted))
+    assert sets[2][-1] == LOOP[-1]
+
+
+def test_without_a_reset_the_second_pass_would_be_dropped():
+    # The behaviour this replaces: a threshold beyond the jump keeps the old rule.
+    sync = ExactSynchronizer(STREAMS, reset_after_ns=10**12)
+    sets, resets = by_pass(sync, replayed(2, random.Random(0), lag=0))
+    assert sets == [LOOP, []] and resets == [] and sync.resets == 0
+    assert sync.dropped == dict.fromkeys(STREAMS, len(LOOP))
+
+
+@pytest.mark.parametrize('make', [lambda: ExactSynchronizer(('a', 'b')),
+                                  lambda: ApproximateSynchronizer(('a', 'b'), slop_ns=MS)],
+                         ids=['exact', 'approximate'])
+def test_jitter_within_a_period_is_not_a_reset(make):
+    sync = make()
+    sync.push('a', 100 * MS, 'a100')
+    assert len(sync.push('b', 100 * MS, 'b100')) == 1
+    sync.push('a', 133 * MS, 'a133')
+    assert sync.push('a', 120 * MS, 'a120') == []  # 13 ms back within a stream: kept apart
+    assert sync.push('b', 99 * MS, 'b99') == []  # older than the set emitted: late, dropped
+    assert sync.resets == 0 and sync.take_reset() is None
+    assert [s.stamp_ns for s in sync.push('b', 133 * MS, 'b133')] == [133 * MS]
+    # just under the threshold is still jitter; just over it is a new timeline
+    assert sync.push('a', 133 * MS - RESET_AFTER_NS, 'x') == [] and sync.resets == 0
+    sync.push('a', 133 * MS - RESET_AFTER_NS - 1, 'y')
+    assert sync.resets == 1
+
+
+def test_the_other_streams_join_a_reset_and_drop_their_stragglers():
+    sync = ExactSynchronizer(('a', 'b'))
+    for t in (500, 533):
+        sync.push('a', t * MS, t)
+        sync.push('b', t * MS, t)
+    sync.push('a', 566 * MS, 566)  # b@566 is still on its way
+    sync.push('a', 0, 'new a0')  # a jumps back first: reset, a@566 cleared
+    reset = sync.take_reset()
+    assert reset is not None and reset.cleared == 1 and sync.pending == {'a': 1, 'b': 0}
+    sync.push('b', 566 * MS, 566)  # the straggler of the old timeline: queued, never paired
+    assert sync.pending == {'a': 1, 'b': 1}
+    (s,) = sync.push('b', 0, 'new b0')  # b jumps: joins the reset, drops its straggler
+    assert s.items == {'a': 'new a0', 'b': 'new b0'}
+    assert sync.resets == 1 and sync.take_reset() is None
+    assert sync.pending == {'a': 0, 'b': 0} and sync.dropped == {'a': 1, 'b': 1}
+    # a stream that first speaks after a reset is on the new timeline: it can start the next
+    late = ExactSynchronizer(('a', 'b'))
+    late.push('a', 900 * MS, 1)
+    late.push('a', 0, 2)  # reset 1 (b never spoke)
+    late.push('b', 0, 3)
+    late.push('b', 300 * MS, 4)
+    late.push('b', 0, 5)  # b jumps first this time: reset 2, reported
+    assert late.resets == 2 and late.take_reset().stream == 'b'
+
+
 # ------------------------------------------------------------------------ configuration
 
 def test_make_synchronizer():
@@ -235,6 +351,10 @@ def test_make_synchronizer():
     for bad in (-0.1, float('nan')):
         with pytest.raises(ConfigError, match='slop_s'):
             make_synchronizer(STREAMS, slop_s=bad)
+        with pytest.raises(ConfigError, match='reset_after_s'):
+            make_synchronizer(STREAMS, reset_after_s=bad)
+    assert make_synchronizer(STREAMS).reset_after_ns == RESET_AFTER_NS
+    assert make_synchronizer(STREAMS, slop_s=0.01, reset_after_s=0.5).reset_after_ns == 500 * MS
 
 
 def test_bad_configuration_and_input():
@@ -246,6 +366,8 @@ def test_bad_configuration_and_input():
         ExactSynchronizer(['a'], queue_size=0)
     with pytest.raises(ConfigError, match='slop_ns'):
         ApproximateSynchronizer(['a'], slop_ns=-1)
+    with pytest.raises(ConfigError, match='reset_after_ns'):
+        ExactSynchronizer(['a'], reset_after_ns=-1)
     sync = ExactSynchronizer(['a', 'b'])
     with pytest.raises(ConfigError, match="got 'c'"):
         sync.push('c', 1, None)

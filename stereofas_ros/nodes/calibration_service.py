@@ -162,6 +162,9 @@ class CalibrationService(Node):
     def _on_image(self, stream: str, msg: Image) -> None:
         with self._lock:
             synced = self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg)
+            reset = self.sync.take_reset()
+            if reset is not None:
+                self.get_logger().warning(reset.describe())
             if not synced:
                 return
             waiters, self._pair_waiters = self._pair_waiters, []

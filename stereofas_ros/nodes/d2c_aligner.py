@@ -109,7 +109,11 @@ class D2CAligner(Node):
                                     throttle_duration_sec=5.0)
 
     def _on_message(self, stream: str, msg: Image | CameraInfo) -> None:
-        for synced in self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg):
+        sets = self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg)
+        reset = self.sync.take_reset()
+        if reset is not None:  # a replay looped or a source restarted: one line per reset
+            self.get_logger().warning(reset.describe())
+        for synced in sets:
             try:
                 self._process(**synced.items)
             except StereofasError as exc:

@@ -132,7 +132,11 @@ class SpeckleDepthNode(Node):
     # -- callbacks ------------------------------------------------------------------------
 
     def _push(self, stream: str, msg) -> None:
-        for synced in self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg):
+        sets = self.sync.push(stream, stamp_to_ns(msg.header.stamp), msg)
+        reset = self.sync.take_reset()
+        if reset is not None:  # a replay looped or a source restarted: one line per reset
+            self.get_logger().warning(reset.describe())
+        for synced in sets:
             try:
                 self._process(synced.items)
             except StereofasError as exc:

@@ -17,6 +17,16 @@ being emitted (evicted by the bound, older than an emitted set, or arriving too 
 counted in :attr:`dropped` for its stream. Streams are assumed to deliver their own messages in
 stamp order; a message older than the stream's last emitted stamp is dropped on arrival.
 Instances are thread-safe (one lock).
+
+Time going backwards (a replay that loops or restarts, a source that restarts with its own
+clock): a stream whose stamp is older than the newest it delivered by more than
+``reset_after_ns`` (default :data:`RESET_AFTER_NS`) has started a new timeline. The first
+stream that shows it resets the synchroniser: every queue is cleared (counted as dropped) and
+the "last emitted" marks are forgotten, so the new timeline pairs as the first one did; the
+reset is counted in :attr:`resets` and :meth:`take_reset` hands it out once, for one log line.
+The other streams follow when their own stamps jump back: each then clears only its own queue
+(what it delivered between the reset and its jump is the old timeline) and no second reset is
+counted. A small reorder within a stream (jitter within a period) is not a reset.
 """
 
 from __future__ import annotations
@@ -29,7 +39,13 @@ from typing import Any
 
 from stereofas_ros.errors import ConfigError
 
-__all__ = ['ApproximateSynchronizer', 'ExactSynchronizer', 'SyncedSet', 'make_synchronizer']
+__all__ = ['RESET_AFTER_NS', 'ApproximateSynchronizer', 'ExactSynchronizer', 'SyncedSet',
+           'TimelineReset', 'make_synchronizer']
+
+# A stream's stamp older than its newest by more than this starts a new timeline: 0.1 s is
+# three periods at 30 fps, far beyond the reorder of one publisher's messages, and shorter
+# than any bag one would loop.
+RESET_AFTER_NS = 100_000_000
 
 
 @dataclass(frozen=True)
@@ -53,19 +69,86 @@ class SyncedSet:
         return max(self.stamps.values()) - min(self.stamps.values())
 
 
+@dataclass(frozen=True)
+class TimelineReset:
+    """A reset of a synchroniser: ``stream`` delivered ``stamp_ns`` after ``newest_ns`` (its
+    newest stamp until then); ``cleared``: queued messages dropped by the reset; ``count``:
+    resets so far, this one included."""
+
+    stream: str
+    newest_ns: int
+    stamp_ns: int
+    cleared: int
+    count: int
+
+    def describe(self) -> str:
+        """One log line."""
+        back = (self.newest_ns - self.stamp_ns) / 1e9
+        return (f'time went back {back:.3f} s on {self.stream} (stamp {self.stamp_ns / 1e9:.3f}'
+                f' s after {self.newest_ns / 1e9:.3f} s): a new timeline, pairing restarted'
+                f' ({self.cleared} queued messages dropped; reset {self.count})')
+
+
 class _Base:
-    def __init__(self, streams: Iterable[str], queue_size: int = 10) -> None:
+    def __init__(self, streams: Iterable[str], queue_size: int = 10,
+                 reset_after_ns: int = RESET_AFTER_NS) -> None:
         names = list(streams)
         if len(names) < 1 or len(set(names)) != len(names):
             raise ConfigError(f'expected one or more distinct stream names, got {names!r}')
         if not isinstance(queue_size, int) or queue_size < 1:
             raise ConfigError(f'expected queue_size >= 1, got {queue_size!r}')
+        if not isinstance(reset_after_ns, int) or reset_after_ns < 0:
+            raise ConfigError(f'expected reset_after_ns as an int >= 0, got {reset_after_ns!r}')
         self.streams: tuple[str, ...] = tuple(names)
         self.queue_size = queue_size
+        self.reset_after_ns = reset_after_ns
         self._dropped = dict.fromkeys(names, 0)
         self._emitted = 0
         self._last_ns: dict[str, int | None] = dict.fromkeys(names, None)
+        # Time going backwards: each stream's newest stamp, and the timeline it is on
+        # (self._timeline is the newest one; a stream behind it has not jumped back yet).
+        self._newest_ns: dict[str, int | None] = dict.fromkeys(names, None)
+        self._stream_timeline = dict.fromkeys(names, 0)
+        self._timeline = 0
+        self._reset: TimelineReset | None = None
         self._lock = threading.Lock()
+
+    @property
+    def resets(self) -> int:
+        """Times a new timeline was seen (time went backwards)."""
+        return self._timeline
+
+    def take_reset(self) -> TimelineReset | None:
+        """The reset of the last :meth:`push` calls not yet taken, once (then None)."""
+        with self._lock:
+            reset, self._reset = self._reset, None
+            return reset
+
+    def _clear(self, stream: str) -> int:
+        """Drop a stream's queued messages (counted); returns how many."""
+        raise NotImplementedError
+
+    def _new_timeline(self, stream: str, stamp_ns: int) -> None:
+        """Follow time going backwards on ``stream`` (see the module docstring)."""
+        newest = self._newest_ns[stream]
+        if newest is None:  # the stream's first message: it is on the newest timeline
+            self._newest_ns[stream] = stamp_ns
+            self._stream_timeline[stream] = self._timeline
+            return
+        if stamp_ns >= newest - self.reset_after_ns:
+            self._newest_ns[stream] = max(stamp_ns, newest)
+            return
+        self._newest_ns[stream] = stamp_ns
+        if self._stream_timeline[stream] < self._timeline:  # joins the reset of another stream
+            self._stream_timeline[stream] = self._timeline
+            self._clear(stream)
+            self._last_ns[stream] = None
+            return
+        self._timeline += 1
+        self._stream_timeline[stream] = self._timeline
+        cleared = sum(self._clear(s) for s in self.streams)
+        self._last_ns = dict.fromkeys(self.streams, None)
+        self._reset = TimelineReset(stream, newest, stamp_ns, cleared, self._timeline)
 
     @property
     def dropped(self) -> dict[str, int]:
@@ -99,8 +182,9 @@ class ExactSynchronizer(_Base):
     delivered in stamp order they can no longer be completed.
     """
 
-    def __init__(self, streams: Iterable[str], queue_size: int = 10) -> None:
-        super().__init__(streams, queue_size)
+    def __init__(self, streams: Iterable[str], queue_size: int = 10,
+                 reset_after_ns: int = RESET_AFTER_NS) -> None:
+        super().__init__(streams, queue_size, reset_after_ns)
         # stamp -> {stream: payload}; per stream the queued stamps in arrival order
         self._pending: dict[int, dict[str, Any]] = {}
         self._queued: dict[str, list[int]] = {s: [] for s in self.streams}
@@ -109,6 +193,7 @@ class ExactSynchronizer(_Base):
         """Add a message; returns the sets it completes (zero or one)."""
         self._check(stream, stamp_ns)
         with self._lock:
+            self._new_timeline(stream, stamp_ns)
             if self._late(stream, stamp_ns):
                 return []
             entry = self._pending.setdefault(stamp_ns, {})
@@ -135,6 +220,14 @@ class ExactSynchronizer(_Base):
             return [SyncedSet(stamp_ns, dict.fromkeys(self.streams, stamp_ns),
                               {s: entry[s] for s in self.streams})]
 
+    def _clear(self, stream: str) -> int:
+        q = self._queued[stream]
+        n = len(q)
+        for stamp in list(q):
+            self._remove(stream, stamp)
+        self._dropped[stream] += n
+        return n
+
     def _remove(self, stream: str, stamp_ns: int) -> None:
         self._queued[stream].remove(stamp_ns)
         entry = self._pending[stamp_ns]
@@ -153,8 +246,9 @@ class ApproximateSynchronizer(_Base):
     """Emit a set when every stream has a message within ``slop_ns`` of the pivot (see the
     module docstring). ``slop_ns`` >= 0; 0 pairs equal stamps only."""
 
-    def __init__(self, streams: Iterable[str], slop_ns: int, queue_size: int = 10) -> None:
-        super().__init__(streams, queue_size)
+    def __init__(self, streams: Iterable[str], slop_ns: int, queue_size: int = 10,
+                 reset_after_ns: int = RESET_AFTER_NS) -> None:
+        super().__init__(streams, queue_size, reset_after_ns)
         if not isinstance(slop_ns, int) or slop_ns < 0:
             raise ConfigError(f'expected slop_ns as an int >= 0, got {slop_ns!r}')
         self.slop_ns = slop_ns
@@ -165,6 +259,7 @@ class ApproximateSynchronizer(_Base):
         """Add a message; returns the sets that can be emitted now (in stamp order)."""
         self._check(stream, stamp_ns)
         with self._lock:
+            self._new_timeline(stream, stamp_ns)
             if self._late(stream, stamp_ns):
                 return []
             stamps, payloads = self._stamps[stream], self._payloads[stream]
@@ -174,6 +269,11 @@ class ApproximateSynchronizer(_Base):
             if len(stamps) > self.queue_size:
                 self._pop(stream, 1)
             return self._emit_all()
+
+    def _clear(self, stream: str) -> int:
+        n = len(self._stamps[stream])
+        self._pop(stream, n)
+        return n
 
     def _pop(self, stream: str, n: int) -> None:
         """Drop the n oldest queued messages of a stream (counted)."""
@@ -221,12 +321,17 @@ class ApproximateSynchronizer(_Base):
             return {s: len(q) for s, q in self._stamps.items()}
 
 
-def make_synchronizer(streams: Iterable[str], queue_size: int = 10, slop_s: float = 0.0
+def make_synchronizer(streams: Iterable[str], queue_size: int = 10, slop_s: float = 0.0,
+                      reset_after_s: float = RESET_AFTER_NS / 1e9
                       ) -> ExactSynchronizer | ApproximateSynchronizer:
     """Exact pairing for ``slop_s == 0`` (the default), approximate pairing within
-    ``slop_s`` seconds otherwise (a node's ``sync.slop`` parameter)."""
+    ``slop_s`` seconds otherwise (a node's ``sync.slop`` parameter); a stream going back in
+    time by more than ``reset_after_s`` starts a new timeline."""
     if not (slop_s >= 0.0):
         raise ConfigError(f'expected slop_s >= 0 (seconds, 0 = exact), got {slop_s!r}')
+    if not (reset_after_s >= 0.0):
+        raise ConfigError(f'expected reset_after_s >= 0 (seconds), got {reset_after_s!r}')
+    reset_ns = int(round(reset_after_s * 1e9))
     if slop_s == 0.0:
-        return ExactSynchronizer(streams, queue_size)
-    return ApproximateSynchronizer(streams, int(round(slop_s * 1e9)), queue_size)
+        return ExactSynchronizer(streams, queue_size, reset_ns)
+    return ApproximateSynchronizer(streams, int(round(slop_s * 1e9)), queue_size, reset_ns)

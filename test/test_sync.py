@@ -1,4 +1,5 @@
-"""The stamp synchroniser: exact pairing (one stamp per capture) and approximate pairing."""
+"""The stamp synchroniser: exact pairing (one stamp per capture) and approximate pairing, and
+time going backwards (a replay that loops) starting a new timeline."""
 
 from __future__ import annotations
 
@@ -10,12 +11,12 @@ from hypothesis import strategies as st
 
 from stereofas_ros.errors import ConfigError
 from stereofas_ros.pipeline import (
+    RESET_AFTER_NS,
     ApproximateSynchronizer,
     ExactSynchronizer,
     SyncedSet,
     make_synchronizer,
 )
-from stereofas_ros.pipeline.sync import RESET_AFTER_NS
 
 STREAMS = ('depth', 'ir', 'rgb')
 MS = 1_000_000
@@ -126,7 +127,6 @@ def test_exact_property(n, missing, seed):
     for s in STREAMS:  # what is left is newer than the last set; what was older is dropped
         assert sync.pending[s] == sum(t > last for t in per_stream[s])
         assert sync.dropped[s] == sum(t < last and t not in common for t in per_stream[s])
-
 
 # ---------------------------------------------------------------------------- approximate
 

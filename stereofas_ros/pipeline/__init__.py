@@ -17,15 +17,18 @@ from stereofas_ros.pipeline.params import (
 )
 from stereofas_ros.pipeline.stages import AlignStage, DepthStage, check_model_size
 from stereofas_ros.pipeline.sync import (
+    RESET_AFTER_NS,
     ApproximateSynchronizer,
     ExactSynchronizer,
     SyncedSet,
+    TimelineReset,
     make_synchronizer,
 )
 
 __all__ = [
     'DESCRIPTIONS',
     'ENCODINGS',
+    'RESET_AFTER_NS',
     'AlignParams',
     'AlignStage',
     'ApproximateSynchronizer',
@@ -34,6 +37,7 @@ __all__ = [
     'PipelineParams',
     'PixelFormat',
     'SyncedSet',
+    'TimelineReset',
     'check_model_size',
     'from_mapping',
     'image_array',

@@ -15,7 +15,6 @@ opened, 1: it broke while playing).
 from __future__ import annotations
 
 import importlib
-import sys
 import threading
 import time
 from typing import Any
@@ -45,7 +44,7 @@ def _remap_check(value: Any) -> str | None:
 
 SPECS = [
     Param('bag', '', 'rosbag2 folder (or .mcap / .db3 file) to play', read_only=True,
-          check=lambda v: None if v else 'expected a bag path, got none', fallback=False),
+          check=lambda v: None if v else 'expected a bag path, got none'),
     Param('rate', 1.0, 'playback speed factor (2.0: twice as fast)', range=(0.001, 1000.0)),
     Param('loop', False, 'start over at the end instead of stopping'),
     Param('start_offset', 0.0, 'skip this many seconds after the first message (s)',
@@ -56,8 +55,7 @@ SPECS = [
     Param('topics', ['all'], "topics to play: names or patterns like '/camera/rgb/*';"
           " ['all']: every topic", read_only=True),
     Param('remap', [''], "remappings 'from:=to' (bag topic := published topic; relative"
-          " names are in the node's namespace)", read_only=True, check=_remap_check,
-          fallback=False),
+          " names are in the node's namespace)", read_only=True, check=_remap_check),
     Param('publish_clock', False, 'publish the bag time as rosgraph_msgs/Clock on /clock',
           read_only=True),
     Param('clock_frequency', 100.0, '/clock publication rate (Hz)', read_only=True,
@@ -79,7 +77,6 @@ class BagReplay(Node):
     def __init__(self, *, exit_when_done: bool = False, **kwargs) -> None:
         kwargs.setdefault('namespace', 'camera')
         super().__init__('bag_replay', **kwargs)
-        self.p = declare(self, SPECS)
         self.exit_code = 0
         self.finished = threading.Event()
         self.published = 0
@@ -89,10 +86,10 @@ class BagReplay(Node):
         self._stop = threading.Event()
         self._wake = threading.Event()
         self._last_clock: int | None = None
-        try:
+        try:  # run_node logs why it cannot start (one line) and exits with code 2
+            self.p = declare(self, SPECS)
             self._setup()
-        except StereofasError as exc:
-            self.get_logger().fatal(f'cannot replay: {exc}')
+        except StereofasError:
             self.close()
             self.destroy_node()
             raise
@@ -297,15 +294,7 @@ def main(args: list[str] | None = None) -> int:
         nodes.append(BagReplay(exit_when_done=True))
         return nodes[-1]
 
-    from rclpy.exceptions import InvalidParameterValueException
-
-    try:
-        rc = run_node(factory, 'bag_replay', __doc__.split('\n')[0], SPECS, args)
-    except StereofasError:
-        return 2  # the node has logged it
-    except InvalidParameterValueException as exc:
-        print(f'bag_replay: error: {exc}', file=sys.stderr)
-        return 2
+    rc = run_node(factory, 'bag_replay', __doc__.split('\n')[0], SPECS, args)
     return nodes[0].exit_code if nodes else rc
 
 

@@ -4,6 +4,8 @@ Publishes (relative to the node namespace, default ``/camera``) ``rgb/``, ``ir/`
 ``speckle/`` ``image_raw`` + ``camera_info``, and ``extrinsics/ir_to_rgb`` (latched). Serves
 ``rgb/set_camera_info`` and ``ir/set_camera_info``, which validate the request, write the
 camera's YAML atomically (the previous file kept as ``.bak``) and apply from the next frame.
+A request without R (all zeros, as a monocular calibration may send) stores R = identity, as
+one without P stores [K | 0]; an R that is not a rotation is refused.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
 
 from stereofas_ros.camera import (
+    IDENTITY9,
     CameraModel,
     default_rig_dir,
     load_camera_model,
@@ -242,8 +245,8 @@ class CameraDriver(Node):
 
     def _on_set_camera_info(self, stream: str, req, resp):
         try:
-            model = model_from_camera_info(req.camera_info, name=f'{self.p["camera_name"]}_'
-                                           f'{stream}')
+            model = _with_rotation(model_from_camera_info(
+                req.camera_info, name=f'{self.p["camera_name"]}_{stream}'))
             w, h = self._sizes[stream]
             if (model.width, model.height) != (w, h):
                 raise CalibrationError(
@@ -322,6 +325,21 @@ class CameraDriver(Node):
         if self.source is not None:
             self.source.close()
             self.source = None
+
+
+ROTATION_TOL = 1e-3  # R R^T = I and det R = 1 to this (a calibration's printed precision)
+
+
+def _with_rotation(model: CameraModel) -> CameraModel:
+    """An all-zero R (not given) as the identity; any other R must be a rotation."""
+    R = model.R
+    if not np.any(R):
+        return replace(model, rectification=IDENTITY9)
+    if (np.abs(R @ R.T - np.eye(3)).max() > ROTATION_TOL
+            or abs(np.linalg.det(R) - 1.0) > ROTATION_TOL):
+        raise CalibrationError(f'expected R (rectification) to be a rotation or all zeros,'
+                               f' got {[round(float(v), 6) for v in R.ravel()]}')
+    return model
 
 
 def _ir_pixels(img: np.ndarray, encoding: str) -> np.ndarray:

@@ -1,4 +1,8 @@
-"""The few lines every node's ``main`` shares: DDS profile, init, spin, clean shutdown."""
+"""The few lines every node's ``main`` shares: DDS profile, init, spin, clean shutdown.
+
+A node that cannot start (a bad parameter value at start-up, a file it cannot use: a
+:class:`~stereofas_ros.errors.StereofasError` raised while it is built) is one FATAL log line
+and exit code 2, never a traceback."""
 
 from __future__ import annotations
 
@@ -6,10 +10,12 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
+from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.dds import apply_default_dds_profile
 from stereofas_ros.ros.params import Param
 
 SIGNAL_POLL_S = 0.1  # longest wait before a SIGINT / SIGTERM is seen
+EXIT_CANNOT_START = 2  # the node could not be built (see the log line)
 
 
 def usage(name: str, summary: str, specs: Sequence[Param]) -> str:
@@ -26,7 +32,8 @@ def usage(name: str, summary: str, specs: Sequence[Param]) -> str:
 
 def run_node(factory: Callable[[], object], name: str, summary: str, specs: Sequence[Param],
              args: list[str] | None = None) -> int:
-    """Run one node until Ctrl-C or shutdown; ``--help`` prints its parameters."""
+    """Run one node until Ctrl-C or shutdown; ``--help`` prints its parameters. Returns 0, or
+    EXIT_CANNOT_START when ``factory`` raised a StereofasError (logged as one FATAL line)."""
     argv = list(sys.argv if args is None else args)
     own = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
     if '-h' in own or '--help' in own:
@@ -34,6 +41,7 @@ def run_node(factory: Callable[[], object], name: str, summary: str, specs: Sequ
         return 0
     apply_default_dds_profile()
     import rclpy
+    from rclpy.exceptions import ParameterException
     from rclpy.executors import (
         ExternalShutdownException,
         MultiThreadedExecutor,
@@ -60,7 +68,11 @@ def run_node(factory: Callable[[], object], name: str, summary: str, specs: Sequ
     try:
         for sig in (signal.SIGINT, signal.SIGTERM):
             old_handlers[sig] = signal.signal(sig, on_signal)
-        node = factory()
+        try:
+            node = factory()
+        except (StereofasError, ParameterException) as exc:
+            rclpy.logging.get_logger(name).fatal(f'cannot start: {exc}')
+            return EXIT_CANNOT_START
         # Nodes whose services wait for other callbacks say so with ``multithreaded``.
         executor = (MultiThreadedExecutor(num_threads=4) if getattr(node, 'multithreaded', False)
                     else SingleThreadedExecutor())

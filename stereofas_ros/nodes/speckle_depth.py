@@ -5,6 +5,12 @@ frame against the reference speckle image recorded at z0 and publishes ``depth/i
 (16UC1 mm, 0 = invalid) + ``depth/camera_info`` with the input's stamp and frame, using
 z = z0 / (1 + z0 d / (f b)). Binocular: ``left/`` and ``right/`` rectified IR images,
 z = f B / (d + doffs). Service ``depth/reload_reference`` re-reads the reference file.
+
+The reference must be of the speckle stream's size. For a stream of another size than the
+reference file (IR 1280x800, the sensor's, with the shipped 640x400 reference) the node uses
+the file beside it named ``<stem>_<W>x<H>.png`` (config/rig ships ``reference_1280x800.png``,
+the synthetic camera's at sensor resolution); without one it says so (no depth) rather than
+match against a reference of the wrong scale.
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
 from std_srvs.srv import Trigger
@@ -51,6 +58,13 @@ SPECS = [
 SPEC_BY_NAME = {p.name: p for p in SPECS}
 
 
+def sized_reference_path(reference: str | Path, width: int, height: int) -> Path:
+    """Where the reference for a ``width`` x ``height`` stream lies beside ``reference``:
+    ``<stem>_<W>x<H><suffix>`` (``reference.png`` -> ``reference_1280x800.png``)."""
+    path = Path(reference)
+    return path.with_name(f'{path.stem}_{width}x{height}{path.suffix}')
+
+
 class SpeckleDepthNode(Node):
     """The depth node; see the module docstring."""
 
@@ -65,7 +79,8 @@ class SpeckleDepthNode(Node):
             cv2.setNumThreads(int(self.p['opencv_threads']))
         self.mono = self.p['mode'] == 'monocular'
         self.projector: Projector | None = None
-        self.reference = None
+        self.reference: np.ndarray | None = None
+        self._sized: dict[tuple[int, int], np.ndarray] = {}  # references of other sizes
         self.stage: DepthStage | None = None
         self.published = 0
         self.rejected = 0
@@ -113,6 +128,7 @@ class SpeckleDepthNode(Node):
             self.get_logger().error(msg)
             return msg
         self.projector, self.reference = proj, ref
+        self._sized = {}
         self.stage = None  # rebuilt on the next frame
         return f'reference loaded: {proj.reference or "binocular"}, baseline' \
                f' {proj.baseline_m} m, z0 {proj.z0_m} m'
@@ -121,12 +137,37 @@ class SpeckleDepthNode(Node):
         """The matcher parameters now in force."""
         return stage_from_params(MatcherConfig, self.p, exclude=NOT_NODE_PARAMS)
 
-    def _build(self) -> DepthStage:
+    def _reference_for(self, width: int, height: int) -> np.ndarray | None:
+        """The reference of a width x height stream (None in binocular mode)."""
+        ref = self.reference
+        if ref is None or ref.shape == (height, width):
+            return ref
+        if (width, height) in self._sized:
+            return self._sized[(width, height)]
+        assert self.projector is not None
+        sized = sized_reference_path(self.projector.reference, width, height)
+        if not sized.is_file():
+            raise StereofasError(
+                f'expected a reference of the speckle stream size {width}x{height}, got'
+                f' {ref.shape[1]}x{ref.shape[0]} ({self.projector.reference}) and no'
+                f' {sized.name} beside it: record one at this resolution'
+                ' (calibration_service) or set the reference parameter')
+        img = load_reference_png(sized)
+        if img.shape != (height, width):
+            raise StereofasError(f'expected {sized} of {width}x{height}, got'
+                                 f' {img.shape[1]}x{img.shape[0]}')
+        self.get_logger().info(f'speckle stream {width}x{height}: reference {sized}')
+        self._sized[(width, height)] = img
+        return img
+
+    def _build(self, width: int, height: int) -> DepthStage:
+        """The stage for a width x height stream (kept while the size stays)."""
         if self.projector is None:
             raise StereofasError('expected a projector calibration and reference, got none'
                                  ' (see the log at start-up; call depth/reload_reference)')
-        self.stage = DepthStage(self.projector, self.reference, self.config(),
-                                float(self.p['doffs']))
+        ref = self._reference_for(width, height)
+        if self.stage is None or self.stage.reference is not ref:
+            self.stage = DepthStage(self.projector, ref, self.config(), float(self.p['doffs']))
         return self.stage
 
     # -- callbacks ------------------------------------------------------------------------
@@ -146,8 +187,8 @@ class SpeckleDepthNode(Node):
 
     def _process(self, items: dict) -> None:
         info: CameraInfo = items['info']
-        stage = self.stage or self._build()
         first = items['img'] if self.mono else items['left']
+        stage = self._build(first.width, first.height)
         right = None if self.mono else image_array(items['right'], SPECKLE_ENCODINGS,
                                                    'right/image_raw')
         result = stage.run(model_from_camera_info(info, 'ir'),

@@ -341,6 +341,28 @@ def test_the_other_streams_join_a_reset_and_drop_their_stragglers():
     assert late.resets == 2 and late.take_reset().stream == 'b'
 
 
+def test_a_stream_that_ran_ahead_once_and_came_back_keeps_the_others_frames():
+    """One rgb stamp from another capture (2 s ahead), then the capture after it: rgb's time
+    goes back, which resets, but the depth and ir of that capture (queued before rgb came
+    back) still pair with it. (Approximate pairing cannot promise this: the stamp far ahead
+    is its pivot and drops what is older, as before.)"""
+    sync = ExactSynchronizer(STREAMS)
+    base = 10**9
+    assert len(feed(sync, [(s, base) for s in STREAMS])) == 1
+    feed(sync, [('depth', base + PERIOD), ('ir', base + PERIOD), ('rgb', base + 2 * 10**9)])
+    feed(sync, [('depth', base + 2 * PERIOD), ('ir', base + 2 * PERIOD)])
+    (s,) = sync.push('rgb', base + 2 * PERIOD, ('rgb', base + 2 * PERIOD))
+    assert s.stamps == dict.fromkeys(STREAMS, base + 2 * PERIOD)
+    reset = sync.take_reset()
+    assert reset is not None and reset.stream == 'rgb' and reset.cleared == 1  # rgb's outlier
+    # every stream is on the new timeline: a loop later is one reset again, reported
+    assert len(feed(sync, [(st, base + 30 * PERIOD) for st in STREAMS])) == 1
+    feed(sync, [('ir', base)])
+    assert sync.resets == 2 and sync.take_reset().stream == 'ir'
+    feed(sync, [('depth', base), ('rgb', base)])
+    assert sync.resets == 2 and sync.take_reset() is None and sync.emitted == 4
+
+
 # ------------------------------------------------------------------------ configuration
 
 def test_make_synchronizer():

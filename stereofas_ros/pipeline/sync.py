@@ -21,12 +21,15 @@ Instances are thread-safe (one lock).
 Time going backwards (a replay that loops or restarts, a source that restarts with its own
 clock): a stream whose stamp is older than the newest it delivered by more than
 ``reset_after_ns`` (default :data:`RESET_AFTER_NS`) has started a new timeline. The first
-stream that shows it resets the synchroniser: every queue is cleared (counted as dropped) and
-the "last emitted" marks are forgotten, so the new timeline pairs as the first one did; the
-reset is counted in :attr:`resets` and :meth:`take_reset` hands it out once, for one log line.
-The other streams follow when their own stamps jump back: each then clears only its own queue
-(what it delivered between the reset and its jump is the old timeline) and no second reset is
-counted. A small reorder within a stream (jitter within a period) is not a reset.
+stream that shows it resets the synchroniser: every queued message of the old timeline (newer
+than the jump's stamp plus the threshold) is dropped (counted) and the "last emitted" marks are
+forgotten, so the new timeline pairs as the first one did; the reset is counted in
+:attr:`resets` and :meth:`take_reset` hands it out once, for one log line. Streams that were
+still ahead, in the old timeline, follow when their own stamps jump back: each then drops only
+its own old-timeline messages (stragglers delivered between the reset and its jump) and no
+second reset is counted. (A stream whose one stamp ran ahead, e.g. from another capture, and
+then came back also resets: the other streams' messages near the new stamp are kept and
+pair.) A small reorder within a stream (jitter within a period) is not a reset.
 """
 
 from __future__ import annotations
@@ -124,8 +127,9 @@ class _Base:
             reset, self._reset = self._reset, None
             return reset
 
-    def _clear(self, stream: str) -> int:
-        """Drop a stream's queued messages (counted); returns how many."""
+    def _clear(self, stream: str, above_ns: int) -> int:
+        """Drop a stream's queued messages newer than ``above_ns`` (counted); returns how
+        many."""
         raise NotImplementedError
 
     def _new_timeline(self, stream: str, stamp_ns: int) -> None:
@@ -139,14 +143,19 @@ class _Base:
             self._newest_ns[stream] = max(stamp_ns, newest)
             return
         self._newest_ns[stream] = stamp_ns
+        # What lies beyond the jump's stamp (plus the threshold) is of the old timeline.
+        old_from = stamp_ns + self.reset_after_ns
         if self._stream_timeline[stream] < self._timeline:  # joins the reset of another stream
             self._stream_timeline[stream] = self._timeline
-            self._clear(stream)
+            self._clear(stream, old_from)
             self._last_ns[stream] = None
             return
         self._timeline += 1
-        self._stream_timeline[stream] = self._timeline
-        cleared = sum(self._clear(s) for s in self.streams)
+        for s in self.streams:  # streams not ahead of the jump are on the new timeline already
+            n = self._newest_ns[s]
+            if s == stream or (n is not None and n <= old_from):
+                self._stream_timeline[s] = self._timeline
+        cleared = sum(self._clear(s, old_from) for s in self.streams)
         self._last_ns = dict.fromkeys(self.streams, None)
         self._reset = TimelineReset(stream, newest, stamp_ns, cleared, self._timeline)
 
@@ -220,13 +229,12 @@ class ExactSynchronizer(_Base):
             return [SyncedSet(stamp_ns, dict.fromkeys(self.streams, stamp_ns),
                               {s: entry[s] for s in self.streams})]
 
-    def _clear(self, stream: str) -> int:
-        q = self._queued[stream]
-        n = len(q)
-        for stamp in list(q):
+    def _clear(self, stream: str, above_ns: int) -> int:
+        old = [t for t in self._queued[stream] if t > above_ns]
+        for stamp in old:
             self._remove(stream, stamp)
-        self._dropped[stream] += n
-        return n
+        self._dropped[stream] += len(old)
+        return len(old)
 
     def _remove(self, stream: str, stamp_ns: int) -> None:
         self._queued[stream].remove(stamp_ns)
@@ -270,9 +278,13 @@ class ApproximateSynchronizer(_Base):
                 self._pop(stream, 1)
             return self._emit_all()
 
-    def _clear(self, stream: str) -> int:
-        n = len(self._stamps[stream])
-        self._pop(stream, n)
+    def _clear(self, stream: str, above_ns: int) -> int:
+        stamps, payloads = self._stamps[stream], self._payloads[stream]
+        keep = bisect.bisect_right(stamps, above_ns)  # sorted: the old timeline is the tail
+        n = len(stamps) - keep
+        del stamps[keep:]
+        del payloads[keep:]
+        self._dropped[stream] += n
         return n
 
     def _pop(self, stream: str, n: int) -> None:

@@ -35,15 +35,18 @@ from stereofas_ros.pipeline.stages import (
     load_depth_calibration,
 )
 from stereofas_ros.pipeline.sync import (
+    RESET_AFTER_NS,
     ApproximateSynchronizer,
     ExactSynchronizer,
     SyncedSet,
+    TimelineReset,
     make_synchronizer,
 )
 
 __all__ = [
     'DESCRIPTIONS',
     'ENCODINGS',
+    'RESET_AFTER_NS',
     'AlignParams',
     'AlignStage',
     'ApproximateSynchronizer',
@@ -61,6 +64,7 @@ __all__ = [
     'StreamHealth',
     'SyncedSet',
     'cdr_header_stamp_ns',
+    'TimelineReset',
     'check_model_size',
     'from_mapping',
     'image_array',

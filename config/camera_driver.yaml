@@ -1,19 +1,33 @@
-# camera_driver parameters (ros2 run stereofas_ros camera_driver --ros-args --params-file ...)
+# camera_driver parameters, the node's defaults
+# (ros2 run stereofas_ros camera_driver --ros-args --params-file camera_driver.yaml).
+# The same names serve the one-process `acquisition` node: launch/acquisition.launch.py gives
+# it camera_driver.yaml, speckle_depth.yaml, d2c_aligner.yaml and session_recorder.yaml
+# together, so a key two of them share holds the same value in both. The QoS parameters
+# (qos.*, sub_qos.*) differ per node and are left at each node's default (REP 2003).
 /**:
   ros__parameters:
-    source: synthetic
-    fps: 30.0
+    source: synthetic                 # synthetic | opencv (read-only)
+    fps: 30.0                         # capture rate (Hz)
     rgb.width: 640
     rgb.height: 480
-    ir.width: 640
+    ir.width: 640                     # IR and speckle stream size (the sensor: 1280x800)
     ir.height: 400
-    ir.encoding: mono8
+    ir.encoding: mono8                # mono8 | mono16 (10-bit values)
     rgb.frame_id: camera_rgb_optical_frame
     ir.frame_id: camera_ir_optical_frame
-    synthetic.material: live
-    synthetic.scene: face
+    camera_name: stereofas            # prefix of the calibration file names
+    calibration.rig_dir: ''           # rig folder; empty: the shipped default (the paper module)
+    rgb.camera_info_url: ''           # empty: $ROS_HOME/camera_info/<camera_name>_rgb.yaml
+    ir.camera_info_url: ''            # empty: $ROS_HOME/camera_info/<camera_name>_ir.yaml
+    synthetic.material: live          # live | print | replay | silicone_mask | resin_mask
+    synthetic.scene: face             # face | plane | board (calibration.launch.py: board)
     synthetic.distance_m: 0.5
+    synthetic.seed: 0
     synthetic.motion: true
-    synthetic.pattern: astra
-    qos.reliability: reliable
-    qos.depth: 5
+    synthetic.pattern: astra          # astra | random | a PNG path
+    synthetic.board: circles          # scene 'board': circles | acircles | chessboard | charuco
+    synthetic.board_cols: 7
+    synthetic.board_rows: 6
+    synthetic.board_spacing_m: 0.03
+    opencv.rgb_device: '0'            # source opencv: colour device index or path
+    opencv.ir_device: '1'             # source opencv: IR device index or path

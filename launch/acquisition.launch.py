@@ -18,7 +18,13 @@ import os
 
 import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    OpaqueFunction,
+    SetEnvironmentVariable,
+)
+from launch.events import Shutdown
 from launch.launch_description import LaunchDescription
 from launch_ros.actions import Node
 
@@ -79,6 +85,12 @@ def _yaml_params(paths):
     return merged
 
 
+def _required(name):
+    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
+    recorder closes its session): a graph without it records nothing useful."""
+    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
+
+
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -119,10 +131,11 @@ def _nodes(context):
             raise ValueError(f'composed:=true: expected the acquisition executable at {exe},'
                              ' got none (use composed:=false for the separate nodes)')
         return [Node(executable='acquisition', name='acquisition',
+                     on_exit=_required('acquisition'),
                      parameters=[*files.values(), *extra, {**driver, **recorder}], **common)]
     overrides = {'camera_driver': driver, 'session_recorder': recorder}
     return [Node(executable=n, name=n, parameters=[files[n], *extra, overrides.get(n, {})],
-                 **common) for n in NODES]
+                 on_exit=_required(n), **common) for n in NODES]
 
 
 def generate_launch_description():

@@ -15,7 +15,13 @@ empty keeps the YAMLs' value.
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    OpaqueFunction,
+    SetEnvironmentVariable,
+)
+from launch.events import Shutdown
 from launch.launch_description import LaunchDescription
 from launch_ros.actions import Node
 
@@ -49,6 +55,12 @@ def _number(name, text, kind=float):
                          f' got {text!r}') from None
 
 
+def _required(name):
+    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
+    recorder closes its session): a graph without it records nothing useful."""
+    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
+
+
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -76,9 +88,11 @@ def _nodes(context):
         service['output_dir'] = os.path.abspath(os.path.expanduser(arg['output_dir']))
     common = {'package': PACKAGE, 'namespace': arg['namespace'], 'output': 'screen'}
     return [
-        Node(executable='camera_driver', name='camera_driver', **common,
+        Node(executable='camera_driver', name='camera_driver', on_exit=_required('camera_driver'),
+             **common,
              parameters=[os.path.join(config, 'camera_driver.yaml'), *extra, driver]),
-        Node(executable='calibration_service', name='calibration_service', **common,
+        Node(executable='calibration_service', name='calibration_service',
+             on_exit=_required('calibration_service'), **common,
              parameters=[os.path.join(config, 'calibration_service.yaml'), *extra, service]),
     ]
 

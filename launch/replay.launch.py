@@ -87,6 +87,12 @@ def _source_metadata(bag):
     return {k: values[k] for k in (*METADATA, 'distance_m') if values.get(k) is not None}
 
 
+def _required(name):
+    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
+    recorder closes its session): a graph without it records nothing useful."""
+    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
+
+
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -104,18 +110,21 @@ def _nodes(context):
     if arg['rate']:
         replay['rate'] = _number('rate', arg['rate'])
     common = {'package': PACKAGE, 'namespace': arg['namespace'], 'output': 'screen'}
+    # at the end of the bag: the handler below; looping, it ends only on an error
     player = Node(executable='bag_replay', name='bag_replay', **common,
+                  on_exit=_required('bag_replay') if loop else None,
                   parameters=[os.path.join(config, 'bag_replay.yaml'), *extra, replay])
     actions = [player] + [
         Node(executable=n, name=n, parameters=[os.path.join(config, f'{n}.yaml'), *extra],
-             **common) for n in ('speckle_depth', 'd2c_aligner')]
+             on_exit=_required(n), **common) for n in ('speckle_depth', 'd2c_aligner')]
     if _flag('record', arg['record']):
         recorder = {'autostart': True, **_source_metadata(bag)}
         recorder.update({k: arg[k] for k in METADATA if arg[k]})
         recorder['notes'] = f"{recorder.get('notes', '')}\nreprocessed from {bag}".strip()
         if arg['output_dir']:
             recorder['output_dir'] = os.path.abspath(os.path.expanduser(arg['output_dir']))
-        actions.append(Node(executable='session_recorder', name='session_recorder', **common,
+        actions.append(Node(executable='session_recorder', name='session_recorder',
+                            on_exit=_required('session_recorder'), **common,
                             parameters=[os.path.join(config, 'session_recorder.yaml'), *extra,
                                         recorder]))
     if not loop:

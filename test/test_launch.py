@@ -189,6 +189,7 @@ def test_acquisition_separate_nodes(stub_launch):
     for name, node in started.items():
         assert node.kwargs['executable'] == name and node.kwargs['namespace'] == 'camera'
         assert files(node) == [f'{name}.yaml']
+        assert _ends_the_launch(node), f'{name} can die while the launch goes on'
     driver = overrides(started['camera_driver'])
     assert driver == {'synthetic.material': 'print', 'synthetic.distance_m': 1.0, 'fps': 15.0}
     assert isinstance(driver['fps'], float)  # an integer typed for a double
@@ -199,6 +200,11 @@ def test_acquisition_separate_nodes(stub_launch):
     assert recorder['distance_m'] == 1.0 and recorder['notes'] == 'two words'
     assert recorder['output_dir'] == str(Path.cwd() / 'out')
     assert overrides(started['speckle_depth']) == {} == overrides(started['d2c_aligner'])
+
+
+def _ends_the_launch(node: Action) -> bool:
+    return any(type(a).__name__ == 'EmitEvent' and type(a.kwargs['event']).__name__ == 'Shutdown'
+               for a in node.kwargs.get('on_exit') or [])
 
 
 def test_acquisition_defaults_keep_the_yaml_values(stub_launch):
@@ -223,7 +229,7 @@ def test_acquisition_composed(stub_launch, tmp_path):
     (node,) = run('acquisition.launch.py', {'record': 'true', 'subject_id': 's-1',
                                             'params_file': str(params)})
     assert node.kwargs['executable'] == 'acquisition' and node.kwargs['name'] == 'acquisition'
-    assert node.kwargs['namespace'] == 'camera'
+    assert node.kwargs['namespace'] == 'camera' and _ends_the_launch(node)
     assert files(node) == [f'{n}.yaml' for n in ACQUISITION_NODES] + ['mine.yaml']
     # one dict with the driver's and the recorder's names; the params_file's distance recorded
     assert overrides(node) == {'autostart': True, 'subject_id': 's-1', 'distance_m': 0.7,
@@ -272,6 +278,7 @@ def test_replay(stub_launch, tmp_path):
     actions = run('replay.launch.py', {'bag': str(bag), 'loop': 'true', 'record': 'true',
                                        'subject_id': 'x-1', 'output_dir': str(tmp_path / 'o')})
     assert not [a for a in actions if type(a).__name__ == 'RegisterEventHandler']
+    assert all(_ends_the_launch(n) for n in nodes(actions).values())
     recorder = overrides(nodes(actions)['session_recorder'])
     assert recorder == {'autostart': True, 'subject_id': 'x-1', 'attack_type': 'replay',
                         'pai_id': 'tab-1', 'lighting': '', 'distance_m': 0.6, 'operator': '',
@@ -294,6 +301,7 @@ def test_calibration(stub_launch):
                                                   'board_spacing_m': '0.025',
                                                   'output_dir': '/tmp/c'}))
     assert set(started) == {'camera_driver', 'calibration_service'}
+    assert all(_ends_the_launch(n) for n in started.values())
     assert files(started['calibration_service']) == ['calibration_service.yaml']
     assert overrides(started['camera_driver']) == {
         'synthetic.scene': 'board', 'fps': 10.0, 'synthetic.board': 'chessboard',

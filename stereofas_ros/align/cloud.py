@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereofas_ros.camera import CameraModel
+from stereofas_ros.camera import CameraModel, Distortion, Intrinsics
 from stereofas_ros.errors import ImageFormatError
 
 _LITTLE = sys.byteorder == 'little'
@@ -57,7 +57,7 @@ def point_cloud(aligned_depth_mm: np.ndarray, rgb_model: CameraModel) -> np.ndar
     return out
 
 
-_RAYS32: dict[tuple, np.ndarray] = {}
+_RAYS32: dict[tuple[Intrinsics, Distortion], np.ndarray] = {}
 
 
 def _rays32(model: CameraModel) -> np.ndarray:

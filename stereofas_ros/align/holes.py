@@ -56,7 +56,8 @@ class Footprints:
         """Fraction of depth pixels whose footprint can fill a pixel beyond their direct hit."""
         return self.idx.size / self._n
 
-    def _corners(self, d: np.ndarray, idx: np.ndarray) -> list:
+    def _corners(self, d: np.ndarray, idx: np.ndarray) -> tuple[
+            np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
         """Projected centre (u, v) and top-left / bottom-right corners ((u, v), (u, v)) of
         depth pixels ``idx`` (flat) at depths d (mm, float32), inner RGB pixel coordinates."""
         k = idx.size
@@ -73,7 +74,7 @@ class Footprints:
             self._proj(x, y, u, v, *tmp[4:7])
             out.append((u, v))
         (u, v), tl_uv, br_uv = out
-        return [u, v, tl_uv, br_uv]
+        return u, v, tl_uv, br_uv
 
     def _footprint_pixels(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Depth pixels whose footprint reaches >= 0.5 px from their projected centre at some
@@ -129,7 +130,8 @@ class Footprints:
         if fp.size == self._n and pos.size > 0.5 * fp.size:
             # every pixel can splat and most are near a hole (the RGB camera samples more
             # finely everywhere): contiguous slices instead of gathers
-            blocks = [slice(st, min(st + BLOCK, fp.size)) for st in range(0, fp.size, BLOCK)]
+            blocks: list[np.ndarray | slice] = [
+                slice(st, min(st + BLOCK, fp.size)) for st in range(0, fp.size, BLOCK)]
         else:
             blocks = [pos[st:st + BLOCK] for st in range(0, pos.size, BLOCK)]
         for b in blocks:

@@ -99,10 +99,11 @@ def read_record(record_type: type[R], body: bytes | memoryview, *args: Any) -> R
     """Parse one record body (without its framing) with the ``mcap`` library's
     ``record_type.read``; raises :class:`McapCorrupt` when it does not fit the body."""
     try:
+        # mcap's McapRecord base declares no read(); every record class has one (static)
         record = record_type.read(BoundedStream(body), *args)  # type: ignore[attr-defined]
     except _PARSE_ERRORS as exc:
         raise McapCorrupt(f'expected a {record_type.__name__} record, got: {exc}') from None
-    return record  # type: ignore[no-any-return]
+    return record
 
 
 def record_bytes(*records: McapRecord) -> bytes:
@@ -110,7 +111,8 @@ def record_bytes(*records: McapRecord) -> bytes:
     builder = RecordBuilder()
     for record in records:
         record.write(builder)
-    return builder.end()  # type: ignore[no-untyped-call,no-any-return]
+    # mcap's RecordBuilder.end() is unannotated (it returns the bytes written)
+    return builder.end()  # type: ignore[no-untyped-call]
 
 
 def split_records(data: memoryview) -> tuple[list[tuple[int, int, int, int]], int]:

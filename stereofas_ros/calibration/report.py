@@ -80,6 +80,12 @@ def _bar_panel(m: MonoResult, max_rms: float) -> np.ndarray:
     return img
 
 
+def _hsv_to_bgr(h: int, s: int, v: int) -> tuple[int, int, int]:
+    """OpenCV's 8-bit HSV (h in [0, 180)) as a BGR colour."""
+    b, g, r = cv2.cvtColor(np.array([[[h, s, v]]], np.uint8), cv2.COLOR_HSV2BGR)[0, 0]
+    return int(b), int(g), int(r)
+
+
 def _coverage_panel(m: MonoResult, gates: QualityGates) -> np.ndarray:
     img = np.full((PANEL_H, PANEL_W, 3), 255, np.uint8)
     w, h = m.camera.width, m.camera.height
@@ -102,8 +108,7 @@ def _coverage_panel(m: MonoResult, gates: QualityGates) -> np.ndarray:
     rejected = set(m.rejected)
     for k, (i, pts) in enumerate(sorted(m.points.items())):
         hue = int(180 * k / max(len(m.points), 1))
-        colour = _REJECTED if i in rejected else tuple(int(v) for v in cv2.cvtColor(
-            np.uint8([[[hue, 220, 190]]]), cv2.COLOR_HSV2BGR)[0, 0])
+        colour = _REJECTED if i in rejected else _hsv_to_bgr(hue, 220, 190)
         q = np.round(np.asarray(pts) * s + (ox, oy)).astype(np.int32)
         for u, v in q:
             cv2.circle(img, (int(u), int(v)), 2, colour, -1, cv2.LINE_AA)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -73,7 +74,7 @@ def _camera_model(K: np.ndarray, D: np.ndarray, size: tuple[int, int], name: str
 
 
 def _calibrate(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int],
-               flags: int):
+               flags: int) -> Any:  # cv2.calibrateCameraExtended's tuple
     try:
         out = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags,
                                           criteria=_CRITERIA)
@@ -158,7 +159,8 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
     # confidently wrong focal length); the homography's tilt is inflated by the distortion
     max_tilt = max(math.degrees(math.acos(min(1.0, abs(p.R[2, 2])))) for p in poses.values())
     std = np.asarray(std_in, np.float64).ravel()
-    std4 = tuple(float(x) for x in std[:4]) if std.size >= 4 else (float('nan'),) * 4
+    std4 = ((float(std[0]), float(std[1]), float(std[2]), float(std[3])) if std.size >= 4
+            else (float('nan'),) * 4)
     rel = max(std4[0] / camera.intrinsics.fx, std4[1] / camera.intrinsics.fy)
     reasons = mono_gate_reasons(
         gates, images=len(detections), found=len(found), kept=len(kept),
@@ -217,7 +219,9 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
     idx = sorted(usable)
     rejected: list[int] = []
 
-    def run(ids: list[int], flags: int, K1, D1, K2, D2, R=None, T=None):
+    def run(ids: list[int], flags: int, K1: np.ndarray, D1: np.ndarray, K2: np.ndarray,
+            D2: np.ndarray, R: np.ndarray | None = None, T: np.ndarray | None = None) -> Any:
+        """cv2.stereoCalibrateExtended on the pairs ``ids``: its tuple."""
         o = [usable[i][0] for i in ids]
         p1 = [usable[i][1] for i in ids]
         p2 = [usable[i][2] for i in ids]
@@ -236,11 +240,10 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
         out = run(idx, cv2.CALIB_FIX_INTRINSIC, K1, D1, K2, D2)
         errs = np.asarray(out[11], np.float64).reshape(len(idx), -1).max(axis=1)
         worst = int(np.argmax(errs))
-        if (len(idx) > 3 and len(rejected) < len(usable) // 3
+        if not (len(idx) > 3 and len(rejected) < len(usable) // 3
                 and errs[worst] > max(reject_k * float(np.median(errs)), reject_floor_px)):
-            rejected.append(idx.pop(worst))
-            continue
-        break
+            break
+        rejected.append(idx.pop(worst))
     rms, R, T = out[0], out[5], out[6]
     if refine:
         out = run(idx, cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS,

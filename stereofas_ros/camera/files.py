@@ -14,7 +14,7 @@ from typing import Any
 import yaml
 
 from stereofas_ros.camera.extrinsics import Extrinsics
-from stereofas_ros.camera.model import CameraModel, Distortion, Intrinsics
+from stereofas_ros.camera.model import IDENTITY9, CameraModel, Distortion, Intrinsics
 from stereofas_ros.contract import IR_FRAME, RGB_FRAME
 from stereofas_ros.errors import CalibrationError
 from stereofas_ros.files import atomic_write_text
@@ -75,7 +75,7 @@ def camera_model_from_dict(data: dict[str, Any]) -> CameraModel:
         intrinsics=Intrinsics.from_K(k, width, height),
         distortion=Distortion.create(data.get('distortion_model', 'plumb_bob'), d),
         name=str(data.get('camera_name', 'camera')),
-        rectification=tuple(r) if r else CameraModel.__dataclass_fields__['rectification'].default,
+        rectification=tuple(r) if r else IDENTITY9,
         projection=tuple(p) if p else None,
     )
     model.validate()

@@ -106,16 +106,14 @@ def resolve_calibration(session_dir: Path | None, calibration_dir: str | os.Path
             return cal / name
         return None
 
-    ir = rgb = None
+    found: dict[str, CameraModel] = {}
     for key in ('ir', 'rgb'):
         p = pick(RIG_FILES[key])
         if p is not None:
             files[RIG_FILES[key]] = p
-            model = load_camera_model(p)
-            ir, rgb = (model, rgb) if key == 'ir' else (ir, model)
-    if ir is None or rgb is None:
-        ir = ir or load_camera_model(rig_dir / RIG_FILES['ir'])
-        rgb = rgb or load_camera_model(rig_dir / RIG_FILES['rgb'])
+            found[key] = load_camera_model(p)
+    ir = found.get('ir') or load_camera_model(rig_dir / RIG_FILES['ir'])
+    rgb = found.get('rgb') or load_camera_model(rig_dir / RIG_FILES['rgb'])
     ext_path = pick(RIG_FILES['extrinsics'])
     if ext_path is not None:
         ext = load_extrinsics(ext_path)

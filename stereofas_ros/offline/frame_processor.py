@@ -144,8 +144,8 @@ class FrameProcessor:
         res.aligned_source = 'recorded'
         return True
 
-    def _align(self, msgs: Mapping[str, Any], depth: tuple, res: FrameResult
-               ) -> tuple[Any, str, CameraModel]:
+    def _align(self, msgs: Mapping[str, Any], depth: tuple[Any, Any, CameraModel, np.ndarray],
+               res: FrameResult) -> tuple[Any, str, CameraModel]:
         """Aligned depth, IR and RGBI into ``res.arrays``; returns what the output messages
         need: (the RGB image's header, the IR encoding, the RGB model)."""
         _, _, ir_model, depth_mm = depth

@@ -5,6 +5,7 @@ from __future__ import annotations
 import bisect
 from collections.abc import Collection
 from dataclasses import dataclass, field
+from typing import Literal
 
 from stereofas_ros.errors import BagError
 
@@ -15,7 +16,7 @@ def header_stamp_ns(raw: bytes | memoryview) -> int:
     """header.stamp (ns) of a serialized message that starts with a std_msgs/Header."""
     if len(raw) < 12 or raw[0] != 0 or raw[1] not in (0, 1):
         raise BagError(f'expected a CDR message starting with a header, got {bytes(raw[:12])!r}')
-    order = 'little' if raw[1] == 1 else 'big'
+    order: Literal['little', 'big'] = 'little' if raw[1] == 1 else 'big'
     sec = int.from_bytes(raw[4:8], order, signed=True)
     return sec * 1_000_000_000 + int.from_bytes(raw[8:12], order)
 

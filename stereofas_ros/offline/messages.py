@@ -55,7 +55,8 @@ def image_message(arr: np.ndarray, encoding: str, header: Any) -> bytes:
     h, w = arr.shape[:2]
     step = w * arr.dtype.itemsize * (1 if arr.ndim == 2 else arr.shape[2])
     stamp = header.stamp
-    parts = [b'\x00\x01\x00\x00', struct.pack('<iI', stamp.sec, stamp.nanosec)]
+    parts: list[bytes | memoryview] = [b'\x00\x01\x00\x00',
+                                       struct.pack('<iI', stamp.sec, stamp.nanosec)]
     frame, pos = _cdr_string(header.frame_id, 8)
     parts.append(frame)
     pad = b'\x00' * (-pos % 4)

@@ -59,6 +59,14 @@ def _pack(buf: memoryview, start: int, items: Mapping[str, bytes]
     return index, pos
 
 
+def _slot_buffer(shm: SharedMemory) -> memoryview:
+    """The memory of an open slot (``SharedMemory.buf`` is None once closed)."""
+    buf = shm.buf
+    if buf is None:
+        raise StereofasError(f'expected an open shared-memory slot, got {shm.name} closed')
+    return buf
+
+
 def _unpack(buf: memoryview, index: _SlotIndex) -> dict[str, bytes]:
     return {key: bytes(buf[pos:pos + n]) for key, pos, n in index}
 
@@ -71,7 +79,7 @@ def _work_in_slot(slot: int, index: _SlotIndex, meta: tuple[int, int, int], mode
     """:func:`_work` on a frame whose messages are in shared-memory slot ``slot``; the
     result's messages (or PNGs) go back through the same slot when they fit after the
     input, else through the pipe with the rest of the result."""
-    buf = _WORKER_SLOTS[slot].buf
+    buf = _slot_buffer(_WORKER_SLOTS[slot])
     res = _work(Frame(*meta, messages=_unpack(buf, index)), mode)
     name = _OUT_FIELD.get(mode)
     if name is None:
@@ -107,7 +115,7 @@ class _Slots:
         if not self.free:
             return None
         slot = self.free[-1]
-        packed = _pack(self.blocks[slot].buf, 0, frame.messages)
+        packed = _pack(_slot_buffer(self.blocks[slot]), 0, frame.messages)
         if packed is None:
             return None
         self.free.pop()
@@ -117,7 +125,7 @@ class _Slots:
              ) -> FrameResult:
         """The full result of a frame sent in ``slot``; the slot is free again."""
         if index is not None:
-            setattr(res, _OUT_FIELD[mode], _unpack(self.blocks[slot].buf, index))
+            setattr(res, _OUT_FIELD[mode], _unpack(_slot_buffer(self.blocks[slot]), index))
         self.release(slot)
         return res
 
@@ -166,7 +174,7 @@ class FramePool:
         self.mode = mode
         self.jobs = jobs
         self.in_flight = in_flight or 2 * jobs + 1
-        self._queue: deque[tuple[Future | FrameResult, int | None]] = deque()
+        self._queue: deque[tuple[Future[Any] | FrameResult, int | None]] = deque()
         self._frames: deque[Frame] = deque()
         self._local: FrameProcessor | None = None
         self._pool: ProcessPoolExecutor | None = None

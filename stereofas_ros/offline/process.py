@@ -198,8 +198,8 @@ def _kept_sections(session: SessionInfo) -> dict[str, Any]:
 
 def _topics(session: SessionInfo, bag: BagWriter) -> dict[str, Any]:
     """session.yaml ``topics`` of the new bag; a topic copied whole keeps its recorded drops."""
-    old_topics = session.extra.get('topics') if isinstance(session.extra.get('topics'),
-                                                           dict) else {}
+    recorded = session.extra.get('topics')
+    old_topics = recorded if isinstance(recorded, dict) else {}
     topics = {}
     for t, s in bag.stats.items():
         rec = {'type': s.msgtype, 'count': s.count, 'first_ns': s.first_ns,

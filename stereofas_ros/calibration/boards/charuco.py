@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -71,13 +72,13 @@ class CharucoBoard:
         return self.margin_m if self.margin_m is not None else 0.5 * self.square_m
 
     @functools.cached_property
-    def _cv_dictionary(self):
+    def _cv_dictionary(self) -> Any:  # cv2.aruco.Dictionary
         return cv2.aruco.getPredefinedDictionary(
             _ARUCO_DICTS[self.dictionary.upper().removeprefix('DICT_')]
         )
 
     @functools.cached_property
-    def cv_board(self):
+    def cv_board(self) -> Any:
         """The ``cv2.aruco.CharucoBoard``."""
         b = cv2.aruco.CharucoBoard((self.squares_x, self.squares_y), self.square_m,
                                    self.marker_m, self._cv_dictionary)
@@ -85,7 +86,7 @@ class CharucoBoard:
         return b
 
     @functools.cached_property
-    def _detector(self):
+    def _detector(self) -> Any:  # cv2.aruco.CharucoDetector
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.perspectiveRemovePixelPerCell = 8  # decodes small, foreshortened markers

@@ -92,8 +92,8 @@ class CircleGridBoard:
 
     def object_points(self) -> np.ndarray:
         """(cols * rows, 3) float32, row by row (OpenCV's order), metres."""
-        i, j = np.meshgrid(np.arange(self.rows), np.arange(self.cols), indexing='ij')
-        i, j = i.ravel(), j.ravel()
+        ii, jj = np.meshgrid(np.arange(self.rows), np.arange(self.cols), indexing='ij')
+        i, j = ii.ravel(), jj.ravel()
         x = (2 * j + i % 2) if self.asymmetric else j
         pts = np.stack([x * self.spacing_m, i * self.spacing_m, 0.0 * i], axis=1)
         return pts.astype(np.float32)
@@ -117,26 +117,19 @@ class CircleGridBoard:
         anti-aliased over the sample footprint ``fp`` (None: a hard 0 / 1 point sample)."""
         s = np.float32(self.spacing_m)
         if self.asymmetric:
-            d2 = cx = cy = None
             fi = np.floor(y / s)
-            for di in (0.0, 1.0):
-                i = np.clip(fi + di, 0, self.rows - 1)
-                off = np.mod(i, 2)
-                j = np.clip(np.round((x / s - off) * 0.5), 0, self.cols - 1)
-                px, py = (2 * j + off) * s, i * s
-                dd = (x - px) ** 2 + (y - py) ** 2
-                if d2 is None:
-                    d2, cx, cy = dd, px, py
-                else:
-                    nearer = dd < d2
-                    d2 = np.where(nearer, dd, d2)
-                    cx = np.where(nearer, px, cx)
-                    cy = np.where(nearer, py, cy)
+            d2, cx, cy = self._nearest_in_row(x, y, fi, 0.0)
+            dd, px, py = self._nearest_in_row(x, y, fi, 1.0)
+            nearer = dd < d2
+            d2 = np.where(nearer, dd, d2)
+            cx = np.where(nearer, px, cx)
+            cy = np.where(nearer, py, cy)
         else:
             cx = np.clip(np.round(x / s), 0, self.cols - 1) * s
             cy = np.clip(np.round(y / s), 0, self.rows - 1) * s
             d2 = (x - cx) ** 2 + (y - cy) ** 2
         rho = np.sqrt(d2)
+        w: np.ndarray | np.float32
         if fp is None:
             w = POINT_SAMPLE_WIDTH
         else:
@@ -146,6 +139,17 @@ class CircleGridBoard:
         if self.ring:
             cov *= ramp_coverage(rho - np.float32(self.inner_radius), w)
         return cov
+
+    def _nearest_in_row(self, x: np.ndarray, y: np.ndarray, fi: np.ndarray,
+                        di: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(squared distance, centre x, centre y) of the asymmetric grid's circle nearest to
+        (x, y) in row ``fi + di`` (``fi``: the row index at or above y, float32 arrays)."""
+        s = np.float32(self.spacing_m)
+        i = np.clip(fi + di, 0, self.rows - 1)
+        off = np.mod(i, 2)
+        j = np.clip(np.round((x / s - off) * 0.5), 0, self.cols - 1)
+        px, py = (2 * j + off) * s, i * s
+        return (x - px) ** 2 + (y - py) ** 2, px, py
 
     @functools.cached_property
     def _symmetries(self) -> list[np.ndarray]:

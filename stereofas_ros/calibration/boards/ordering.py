@@ -89,7 +89,7 @@ def row_pair_swap(cols: int, rows: int) -> np.ndarray:
     """(cols * rows,) index permutation: the labels with rows 0 <-> 1, 2 <-> 3, ... exchanged
     (OpenCV's asymmetric-grid finder sometimes starts on the wrong row of a pair; an
     ``alternatives`` entry of :func:`canonical_order`)."""
-    order = []
+    order: list[int] = []
     for i in range(rows):
         src = i + 1 if i % 2 == 0 else i - 1
         src = i if src >= rows else src

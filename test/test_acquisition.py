@@ -98,6 +98,14 @@ def test_every_topic_is_published_and_recorded(session):
     for rel in RECORDED_TOPICS:
         assert len(messages.get(f'/camera/{rel}', [])) > 0, rel
     assert len(messages['/camera/extrinsics/ir_to_rgb']) == 1
+    # /diagnostics is recorded too, with a status per stream and stage of this node
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+
+    names = {s.name for _, raw in messages['/diagnostics']
+             for s in deserialize_message(raw, DiagnosticArray).status}
+    assert {'acquisition: rgb/image_raw', 'acquisition: depth/image_raw',
+            'acquisition: aligned/depth/image_raw'} <= names, names
     assert 'recorded' in summary and str(folder) in summary
     doc = yaml.safe_load((folder / 'session.yaml').read_text())
     assert doc['metadata']['subject_id'] == 'acq-01'

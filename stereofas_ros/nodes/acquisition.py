@@ -17,6 +17,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import TransformStamped
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
@@ -30,6 +31,8 @@ from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
     CAMERA_INFO,
     DEPTH_ENCODING,
+    DIAGNOSTICS,
+    DIAGNOSTICS_TOPIC,
     EXTRINSICS_TOPIC,
     IMAGE,
     RGBI_ENCODING,
@@ -152,6 +155,17 @@ class Acquisition(CameraDriver):
         self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
                                     ('align', self._align_stage)],
                                    int(self.p['pipeline.queue_size']), self._on_stage_error)
+        # /diagnostics (the driver's rgb / ir / speckle streams are ticked by the raw stage)
+        st = self.stages.stats
+        self.diag_depth = self.diag.stream('depth/image_raw', dropped=lambda: (
+            st['depth'].dropped + st['depth'].failed))
+        self.diag_aligned = self.diag.stream('aligned/depth/image_raw', dropped=lambda: (
+            st['align'].dropped + st['align'].failed))
+        for name, stream in (('depth', 'depth/image_raw'), ('align', 'aligned/depth/image_raw')):
+            self.diag.set_queue(name, lambda n=name: self.stages.depths()[n], stream=stream)
+        self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
+                                 QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
+                                 raw=True)
         self.create_service(Trigger, 'depth/reload_reference', self._on_reload)
         self.create_service(Trigger, 'recorder/start', self._on_start)
         self.create_service(Trigger, 'recorder/stop', self._on_stop)
@@ -189,6 +203,9 @@ class Acquisition(CameraDriver):
         self._send(self.pub_info['speckle'], CAMERA_INFO, ir_info)
         self._send(self.pub_img['speckle'], IMAGE,
                    image_message(f.speckle, f.ir_encoding, h_ir))
+        for s in ('rgb', 'ir', 'speckle'):
+            self.diag_out[s].tick(f.stamp)
+        self.diag_depth.tick_input()
         self.published['raw'] += 1
         return f
 
@@ -200,10 +217,13 @@ class Acquisition(CameraDriver):
                                      ' none (see the log; call depth/reload_reference)')
             stage = self.depth_stage = DepthStage(self.projector, self.reference,
                                                   self.matcher_config())
-        f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
+        with self.diag.stage('depth', stream='depth/image_raw'):
+            f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
         h_ir = make_header(f.stamp, f.ir_frame)
         self._send(self.pub_depth, IMAGE, image_message(f.depth_mm, DEPTH_ENCODING, h_ir))
         self._send(self.pub_depth_info, CAMERA_INFO, camera_info_message(f.ir_model, h_ir))
+        self.diag_depth.tick(f.stamp)
+        self.diag_aligned.tick_input()
         self.published['depth'] += 1
         return f
 
@@ -212,7 +232,8 @@ class Acquisition(CameraDriver):
         stage = self.align_stage
         if stage.prepare(f.ir_model, f.rgb_model, self.extrinsics):
             self.get_logger().info('calibration changed: alignment rebuilt')
-        out = stage.run(f.depth_mm, f.ir, f.rgb, f.ir_model, f.rgb_model, self.extrinsics)
+        with self.diag.stage('align', stream='aligned/depth/image_raw'):
+            out = stage.run(f.depth_mm, f.ir, f.rgb, f.ir_model, f.rgb_model, self.extrinsics)
         h = make_header(f.stamp, f.rgb_frame)
         self._send(self.pub_aligned['depth'], IMAGE,
                    image_message(out.depth_mm, DEPTH_ENCODING, h))
@@ -223,7 +244,18 @@ class Acquisition(CameraDriver):
             cloud = pack_point_cloud(stage.aligner.point_cloud(out.alignment), f.rgb, out.ir)
             self.pub_points.publish(point_cloud_to_msg(cloud, POINT_FIELDS, stamp=f.stamp,
                                                        frame_id=f.rgb_frame))
+        self.diag_aligned.tick(f.stamp)
         self.published['aligned'] += 1
+
+    def _on_diagnostics(self, data: bytes) -> None:
+        """/diagnostics of every node go into the session too (as session_recorder does)."""
+        rec = self.recording
+        if rec is not None:
+            try:
+                rec.write(DIAGNOSTICS_TOPIC, DIAGNOSTICS, data)
+            except (StereofasError, OSError) as exc:
+                self.get_logger().error(f'write failed on {DIAGNOSTICS_TOPIC}: {exc}',
+                                        throttle_duration_sec=2.0)
 
     def _on_stage_error(self, stage: str, exc: BaseException) -> None:
         self.get_logger().error(f'{stage}: frame dropped: {exc}', throttle_duration_sec=2.0)

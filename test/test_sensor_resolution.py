@@ -21,7 +21,7 @@ from sensor_msgs.msg import Image
 from test_bag_tools import process_env
 
 from stereofas_ros.camera import default_rig_dir, load_rig
-from stereofas_ros.nodes.speckle_depth import sized_reference_path
+from stereofas_ros.pipeline import sized_reference_path
 from stereofas_ros.ros.conversions import image_to_numpy
 from stereofas_ros.ros.launch import NodeProcess
 

@@ -51,6 +51,7 @@ from stereofas_ros.pipeline import (
     StageThreads,
     ir_pixels,
     load_depth_calibration,
+    reference_for_size,
 )
 from stereofas_ros.ros.conversions import (
     extrinsics_from_transform,
@@ -211,12 +212,13 @@ class Acquisition(CameraDriver):
 
     def _depth_stage(self, f: _Frame) -> _Frame:
         stage = self.depth_stage
-        if stage is None:
-            if self.projector is None:
+        h, w = f.speckle.shape[:2]
+        if stage is None or stage.reference is None or stage.reference.shape != (h, w):
+            if self.projector is None or self.reference is None:
                 raise StereofasError('expected a projector calibration and reference, got'
                                      ' none (see the log; call depth/reload_reference)')
-            stage = self.depth_stage = DepthStage(self.projector, self.reference,
-                                                  self.matcher_config())
+            ref, _ = reference_for_size(self.projector, self.reference, w, h)
+            stage = self.depth_stage = DepthStage(self.projector, ref, self.matcher_config())
         with self.diag.stage('depth', stream='depth/image_raw'):
             f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
         h_ir = make_header(f.stamp, f.ir_frame)

@@ -15,8 +15,6 @@ match against a reference of the wrong scale.
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, Image
@@ -24,13 +22,14 @@ from std_srvs.srv import Trigger
 
 from stereofas_ros.camera import Projector
 from stereofas_ros.contract import DEPTH_ENCODING, SPECKLE_ENCODINGS
-from stereofas_ros.depth import MatcherConfig, load_reference_png
+from stereofas_ros.depth import MatcherConfig
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline import (
     DepthStage,
     image_array,
     load_depth_calibration,
     make_synchronizer,
+    reference_for_size,
 )
 from stereofas_ros.ros.conversions import model_from_camera_info, numpy_to_image, stamp_to_ns
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
@@ -62,13 +61,6 @@ SPECS = [
     *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
-
-
-def sized_reference_path(reference: str | Path, width: int, height: int) -> Path:
-    """Where the reference for a ``width`` x ``height`` stream lies beside ``reference``:
-    ``<stem>_<W>x<H><suffix>`` (``reference.png`` -> ``reference_1280x800.png``)."""
-    path = Path(reference)
-    return path.with_name(f'{path.stem}_{width}x{height}{path.suffix}')
 
 
 class SpeckleDepthNode(Node):
@@ -141,17 +133,7 @@ class SpeckleDepthNode(Node):
         if (width, height) in self._sized:
             return self._sized[(width, height)]
         assert self.projector is not None
-        sized = sized_reference_path(self.projector.reference, width, height)
-        if not sized.is_file():
-            raise StereofasError(
-                f'expected a reference of the speckle stream size {width}x{height}, got'
-                f' {ref.shape[1]}x{ref.shape[0]} ({self.projector.reference}) and no'
-                f' {sized.name} beside it: record one at this resolution'
-                ' (calibration_service) or set the reference parameter')
-        img = load_reference_png(sized)
-        if img.shape != (height, width):
-            raise StereofasError(f'expected {sized} of {width}x{height}, got'
-                                 f' {img.shape[1]}x{img.shape[0]}')
+        img, sized = reference_for_size(self.projector, ref, width, height)
         self.get_logger().info(f'speckle stream {width}x{height}: reference {sized}')
         self._sized[(width, height)] = img
         return img

@@ -33,6 +33,8 @@ from stereofas_ros.pipeline.stages import (
     DepthStage,
     check_model_size,
     load_depth_calibration,
+    reference_for_size,
+    sized_reference_path,
 )
 from stereofas_ros.pipeline.sync import (
     RESET_AFTER_NS,
@@ -74,5 +76,7 @@ __all__ = [
     'judge',
     'make_synchronizer',
     'pixel_format',
+    'reference_for_size',
     'rgb8',
+    'sized_reference_path',
 ]

@@ -59,6 +59,36 @@ def load_depth_calibration(projector_file: str | os.PathLike[str] = '', referenc
     return replace(proj, reference=str(ref_path)), load_reference_png(Path(ref_path))
 
 
+def sized_reference_path(reference: str | os.PathLike[str], width: int, height: int) -> Path:
+    """Where the reference for a ``width`` x ``height`` stream lies beside ``reference``:
+    ``<stem>_<W>x<H><suffix>`` (``reference.png`` -> ``reference_1280x800.png``)."""
+    path = Path(reference)
+    return path.with_name(f'{path.stem}_{width}x{height}{path.suffix}')
+
+
+def reference_for_size(projector: Projector, reference: np.ndarray, width: int,
+                       height: int) -> tuple[np.ndarray, Path | None]:
+    """The reference of a ``width`` x ``height`` speckle stream: ``reference`` when it has
+    that size, else the file beside the projector's reference named by
+    :func:`sized_reference_path` (a reference is recorded at one resolution; rescaling one
+    would not be the speckle image of that stream). Returns it and the file it came from
+    (None: ``reference`` itself); StereofasError when there is none of that size."""
+    if reference.shape == (height, width):
+        return reference, None
+    sized = sized_reference_path(projector.reference, width, height)
+    if not sized.is_file():
+        raise StereofasError(
+            f'expected a reference of the speckle stream size {width}x{height}, got'
+            f' {reference.shape[1]}x{reference.shape[0]} ({projector.reference}) and no'
+            f' {sized.name} beside it: record one at this resolution (calibration_service)'
+            ' or set the reference parameter')
+    img = load_reference_png(sized)
+    if img.shape != (height, width):
+        raise StereofasError(f'expected {sized} of {width}x{height}, got'
+                             f' {img.shape[1]}x{img.shape[0]}')
+    return img, sized
+
+
 def check_model_size(model: CameraModel, image: np.ndarray, what: str) -> None:
     """StereofasError unless the camera model is of the image's size."""
     if (model.width, model.height) != (image.shape[1], image.shape[0]):

@@ -135,8 +135,8 @@ def main() -> int:
         for graph in args.graphs:
             r = run_graph(graph, args, env, Path(tmp) / graph)
             results.append(r)
-            worst = min(v['fps'] for v in r['streams'].values()
-                        if v['count'] > 1)
+            worst = min(v['fps'] for t, v in r['streams'].items()
+                        if v['count'] > 1 and t != '/diagnostics')
             drops = sum(v['dropped'] for v in r['streams'].values())
             lat = r['latency_ms'].get('/camera/aligned/rgbi/image_raw', {})
             print(f'{graph}: slowest stream {worst:.2f} fps, drops {drops}, aligned rgbi'

@@ -15,3 +15,4 @@
     reference.frames: 30
     reference.z0_m: 0.0               # 0: the projector YAML's z0
     projector_file: ''
+    driver_node: camera_driver

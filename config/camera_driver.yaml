@@ -24,6 +24,7 @@
     synthetic.distance_m: 0.5
     synthetic.seed: 0
     synthetic.motion: true
+    synthetic.loop_frames: 0
     synthetic.pattern: astra          # astra | random | a PNG path
     synthetic.board: circles          # scene 'board': circles | acircles | chessboard | charuco
     synthetic.board_cols: 7
@@ -31,3 +32,5 @@
     synthetic.board_spacing_m: 0.03
     opencv.rgb_device: '0'            # source opencv: colour device index or path
     opencv.ir_device: '1'             # source opencv: IR device index or path
+    diagnostics.period_s: 1.0
+    diagnostics.latency_budget_ms: 100.0

@@ -17,3 +17,5 @@
     calibration.files: ['']
     pipeline.depth_node: speckle_depth
     pipeline.align_node: d2c_aligner
+    diagnostics.period_s: 1.0
+    diagnostics.latency_budget_ms: 100.0

@@ -21,3 +21,5 @@
     min_depth_m: 0.15
     max_depth_m: 6.0
     threads: 1
+    diagnostics.period_s: 1.0
+    diagnostics.latency_budget_ms: 100.0

@@ -33,7 +33,8 @@ def _utc(ns: int | None) -> str:
     return t.strftime('%Y-%m-%d %H:%M:%S.%f')[:-3] + ' UTC'
 
 
-def _size(n: int) -> str:
+def _size(size: int) -> str:
+    n = float(size)
     for unit in ('B', 'kB', 'MB', 'GB'):
         if n < 1000 or unit == 'GB':
             return f'{n:.0f} {unit}' if unit == 'B' else f'{n:.1f} {unit}'

@@ -40,16 +40,16 @@ def add_parser(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _geometry(args) -> tuple[float, Projector | None]:
-    fx, proj = args.fx, None
+def _geometry(args) -> tuple[float, Projector]:
+    fx = args.fx
+    proj: Projector | None = None
     if args.rig:
         rig = Path(args.rig)
         fx = fx or load_camera_model(rig / 'ir.yaml').intrinsics.fx
         proj = load_projector(rig / 'projector.yaml')
     if args.projector:
         proj = load_projector(args.projector)
-    if proj is None:
-        proj = Projector(args.baseline or 0.0, args.z0 or 1.0, '')
+    proj = proj or Projector(args.baseline or 0.0, args.z0 or 1.0, '')
     if args.baseline:
         proj = replace(proj, baseline_m=args.baseline)
     if args.z0:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -163,7 +164,7 @@ class Acquisition(CameraDriver):
         self.diag_aligned = self.diag.stream('aligned/depth/image_raw', dropped=lambda: (
             st['align'].dropped + st['align'].failed))
         for name, stream in (('depth', 'depth/image_raw'), ('align', 'aligned/depth/image_raw')):
-            self.diag.set_queue(name, lambda n=name: self.stages.depths()[n], stream=stream)
+            self.diag.set_queue(name, partial(self._queue_depth, name), stream=stream)
         self.create_subscription(DiagnosticArray, DIAGNOSTICS_TOPIC, self._on_diagnostics,
                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE),
                                  raw=True)
@@ -248,6 +249,9 @@ class Acquisition(CameraDriver):
                                                        frame_id=f.rgb_frame))
         self.diag_aligned.tick(f.stamp)
         self.published['aligned'] += 1
+
+    def _queue_depth(self, stage: str) -> int:
+        return self.stages.depths()[stage]
 
     def _on_diagnostics(self, data: bytes) -> None:
         """/diagnostics of every node go into the session too (as session_recorder does)."""
@@ -355,9 +359,10 @@ class Acquisition(CameraDriver):
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
-        topics = {t: {'type': s.msgtype, 'count': s.count, 'dropped': dropped.get(
-                          _output_group(t), 0), 'first_ns': s.first_ns, 'last_ns': s.last_ns}
-                  for t, s in stats.items()}
+        topics: dict[str, dict[str, Any]] = {
+            t: {'type': s.msgtype, 'count': s.count, 'dropped': dropped.get(_output_group(t), 0),
+                'first_ns': s.first_ns, 'last_ns': s.last_ns}
+            for t, s in stats.items()}
         try:
             rec.writer.finish(topics)
         except (StereofasError, OSError) as exc:

@@ -29,6 +29,7 @@ import os
 import threading
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 from geometry_msgs.msg import TransformStamped
 from rcl_interfaces.srv import GetParameters
@@ -170,9 +171,10 @@ class CalibrationService(Node):
                                      lambda m, s=s: self._on_camera_info(s, m), qos,
                                      callback_group=data)
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', LATCHED)
-        self.clients_ = {s: self.create_client(SetCameraInfo, f'{s}/set_camera_info',
-                                               callback_group=data) for s in ('ir', 'rgb')}
-        self.driver_params = self.create_client(
+        self.clients_: dict[str, Any] = {
+            s: self.create_client(SetCameraInfo, f'{s}/set_camera_info', callback_group=data)
+            for s in ('ir', 'rgb')}
+        self.driver_params: Any = self.create_client(
             GetParameters, f'{self.p["driver_node"]}/get_parameters', callback_group=data)
         for name, cb in (('capture', self._on_capture), ('calibrate', self._on_calibrate),
                          ('reset', self._on_reset),
@@ -290,14 +292,17 @@ class CalibrationService(Node):
             resp.message = f'calibration not written: {exc}' + self._restore(list(previous),
                                                                               previous)
             return resp
-        ext = results.stereo.T_second_from_first
+        stereo = results.stereo
+        if stereo is None:  # calibrate_views always pairs the two cameras here
+            raise StereofasError('expected a stereo calibration of ir and rgb, got none')
+        ext = stereo.T_second_from_first
         self.pub_ext.publish(transform_from_extrinsics(
             ext, stamp=self.get_clock().now().nanoseconds))
         m = results.mono
         resp.success = True
         resp.message = (f'ir rms {m["ir"].rms:.3f} px ({m["ir"].views} views), rgb rms'
                         f' {m["rgb"].rms:.3f} px ({m["rgb"].views} views), stereo rms'
-                        f' {results.stereo.rms:.3f} px; wrote '
+                        f' {stereo.rms:.3f} px; wrote '
                         + ', '.join(str(p) for p in paths.values()))
         return resp
 
@@ -408,7 +413,7 @@ class CalibrationService(Node):
             driver = self.resolve_service_name(client.srv_name).rsplit('/', 1)[0]
             raise StereofasError(f"expected the synthetic camera to show a wall (scene 'plane'),"
                                  f' got scene {scene!r}: set synthetic.scene:=plane on {driver}')
-        return float(distance)
+        return float(distance)  # type: ignore[arg-type]  # a double parameter of the driver
 
     def _on_capture_reference(self, _req, resp):
         try:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +165,7 @@ class CameraDriver(Node):
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', latched)
         for s in STREAMS:
             self.create_service(SetCameraInfo, f'{s}/set_camera_info',
-                                lambda req, resp, s=s: self._on_set_camera_info(s, req, resp))
+                                partial(self._on_set_camera_info, s))
         self._publish_extrinsics()
         # /diagnostics: capture-to-publish latency, expected rate fps, failed grabs as drops
         self.diag = DiagnosticsPublisher.from_params(self, self.p)

@@ -124,7 +124,8 @@ class SessionRecorder(Node):
         drops = s.seq.summary()
         try:
             s.bag.close()
-            topics = {t: {'type': s.bag.topics[t], 'count': stats[t].count,
+            topics: dict[str, dict[str, Any]] = {t: {
+                'type': s.bag.topics[t], 'count': stats[t].count,
                           'dropped': drops.get(t, {}).get('dropped', 0),
                           'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns}
                       for t in s.bag.topics}
@@ -145,7 +146,7 @@ class SessionRecorder(Node):
         known = self.pipeline.params()
         before = writer.sections.get('pipeline')
         names = ', '.join(self.pipeline.names[s] for s in sorted(known)) or 'none'
-        section = dict(known)
+        section: dict[str, Any] = dict(known)
         if self.pipeline.changes:
             section['changes'] = list(self.pipeline.changes)
         writer.set_pipeline(section, f'the live nodes ({names})')

@@ -159,7 +159,7 @@ class SpeckleDepthNode(Node):
             self.get_logger().warning(reset.describe())
         for synced in sets:
             try:
-                self._process(synced.items)
+                self._process(dict(synced.items))
             except StereofasError as exc:
                 self.rejected += 1
                 self.get_logger().warning(f'no depth for this frame: {exc}',

@@ -109,10 +109,11 @@ class PipelineParams:
         unknown = sorted(set(data) - {'depth', 'align'})
         if unknown:
             raise ConfigError(f'{where}: expected the sections depth and align, got {unknown}')
-        sections = {}
-        for name, kind in (('depth', MatcherConfig), ('align', AlignParams)):
-            section = data.get(name) or {}
-            if not isinstance(section, Mapping):
-                raise ConfigError(f'{where}.{name}: expected a mapping, got {section!r}')
-            sections[name] = from_mapping(kind, section, f'{where}.{name}')
-        return cls(**sections)
+        def section(name: str) -> Mapping[str, Any]:
+            value = data.get(name) or {}
+            if not isinstance(value, Mapping):
+                raise ConfigError(f'{where}.{name}: expected a mapping, got {value!r}')
+            return value
+
+        return cls(from_mapping(MatcherConfig, section('depth'), f'{where}.depth'),
+                   from_mapping(AlignParams, section('align'), f'{where}.align'))

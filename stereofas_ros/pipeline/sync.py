@@ -310,8 +310,8 @@ class ApproximateSynchronizer(_Base):
             for s in self.streams:
                 st = self._stamps[s]
                 j = bisect.bisect_left(st, pivot)
-                best = min((k for k in (j - 1, j) if 0 <= k < len(st)),
-                           key=lambda k, st=st: (abs(st[k] - pivot), k))
+                near = [k for k in (j - 1, j) if 0 <= k < len(st)]
+                best = min(near, key=lambda k: (abs(st[k] - pivot), k))  # noqa: B023
                 pick[s] = best
             if any(abs(self._stamps[s][k] - pivot) > slop for s, k in pick.items()):
                 break  # cannot happen after the drops above; kept as a guard

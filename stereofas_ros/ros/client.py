@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable
+from typing import Any
 
 import rclpy
 from rclpy.node import Node
@@ -28,7 +29,7 @@ def wait_for_topics(node: Node, topics: Iterable[str], timeout: float) -> None:
 
 def call(node: Node, srv_type, name: str, request=None, timeout: float = 10.0):
     """Call a service and return its response; raises StereofasError on a time-out."""
-    client = node.create_client(srv_type, name)
+    client: Any = node.create_client(srv_type, name)
     try:
         if not client.wait_for_service(timeout_sec=timeout):
             raise StereofasError(f'expected service {name} within {timeout:g} s, got none')

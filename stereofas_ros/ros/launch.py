@@ -43,11 +43,13 @@ class NodeProcess:
             cmd += ['-r', f'__ns:={namespace}']
         self.name = name
         self.log_path = log
-        out = open(log, 'wb') if log else subprocess.DEVNULL  # noqa: SIM115
-        self.proc = subprocess.Popen(cmd, env=dict(env if env is not None else os.environ),
-                                     stdout=out, stderr=subprocess.STDOUT)
-        if log:
-            out.close()
+        env = dict(env if env is not None else os.environ)
+        if log is None:
+            self.proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL,
+                                         stderr=subprocess.STDOUT)
+        else:
+            with open(log, 'wb') as out:
+                self.proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT)
 
     def running(self) -> bool:
         return self.proc.poll() is None

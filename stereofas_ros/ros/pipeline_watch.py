@@ -7,6 +7,7 @@ can run a session again exactly as it ran live.
 from __future__ import annotations
 
 from dataclasses import fields
+from functools import partial
 from typing import Any
 
 from rcl_interfaces.msg import ParameterEvent
@@ -61,8 +62,7 @@ class PipelineWatch:
             if not client.services_are_ready():
                 continue
             self._pending.add(stage)
-            client.get_parameters(self._wanted(stage),
-                                  callback=lambda f, s=stage: self._on_values(s, f))
+            client.get_parameters(self._wanted(stage), callback=partial(self._on_values, stage))
 
     def _on_values(self, stage: str, future: Any) -> None:
         self._pending.discard(stage)

@@ -34,6 +34,7 @@ from stereofas_ros.bag import (
     repair_bag,
     select_topics,
 )
+from stereofas_ros.contract import DIAGNOSTICS_TOPIC
 from stereofas_ros.errors import BagError, ConfigError
 from stereofas_ros.ros.launch import NodeProcess
 from stereofas_ros.session import bag_session_info
@@ -223,7 +224,7 @@ def test_bag_info_of_a_recorded_session(session_bag):
     assert proc.returncode == 0, proc.stderr
     info = json.loads(proc.stdout)
     assert info['message_count'] == summary['message_count'] > 0
-    assert set(info['topics']) == set(ALL_TOPICS)
+    assert set(info['topics']) == {*ALL_TOPICS, DIAGNOSTICS_TOPIC}  # the recorder keeps it too
     for topic, t in info['topics'].items():
         assert t['count'] == summary['topics'][topic]['count'], topic
         assert t['type'] == summary['topics'][topic]['type']
@@ -568,7 +569,7 @@ def test_sigkill_of_a_recording_recorder_loses_at_most_the_last_second(tmp_path,
     assert (bag / 'bag.mcap.orig').read_bytes() == crashed  # the original is kept as it was
 
     msgs = read_bag_messages(bag)
-    assert set(msgs) == set(ALL_TOPICS)
+    assert set(msgs) == {*ALL_TOPICS, DIAGNOSTICS_TOPIC}
     ext = msgs['/camera/extrinsics/ir_to_rgb']
     assert len(ext) == 1, [(ts, header_stamp(raw)) for ts, raw in ext]
     losses = {}
@@ -679,6 +680,9 @@ def test_topic_selection_and_remaps():
     assert select_topics(topics, ['/camera/rgb/*']) == ['/camera/rgb/camera_info',
                                                         '/camera/rgb/image_raw']
     assert select_topics(topics, ['/camera/ir/image_raw']) == ['/camera/ir/image_raw']
+    # a recorded /diagnostics is replayed only when named (old statuses would mix with live)
+    assert select_topics([*topics, DIAGNOSTICS_TOPIC], ['all']) == sorted(topics)
+    assert select_topics([*topics, DIAGNOSTICS_TOPIC], ['/diag*']) == [DIAGNOSTICS_TOPIC]
     with pytest.raises(ConfigError, match='/nope'):
         select_topics(topics, ['/nope'])
     assert parse_remaps(['', '/a:=/b', 'c := d']) == {'/a': '/b', 'c': 'd'}

@@ -28,6 +28,7 @@ from test_bag_tools import (
     record_session,
 )
 
+from stereofas_ros.contract import DIAGNOSTICS_TOPIC
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.nodes.bag_replay import BagReplay
 from stereofas_ros.ros.launch import NodeProcess
@@ -42,9 +43,12 @@ TYPES = {
 
 @pytest.fixture(scope='module')
 def session(tmp_path_factory):
-    """A 3 s recording (320x240 RGB, 320x200 IR/speckle) and its messages by topic."""
+    """A 3 s recording (320x240 RGB, 320x200 IR/speckle) and the messages by topic that a
+    replay plays by default: all but the recorded /diagnostics (played only when named)."""
     bag = record_session(tmp_path_factory.mktemp('replay_session'), 3.0)
-    return bag, read_bag_messages(bag)
+    messages = read_bag_messages(bag)
+    assert messages.pop(DIAGNOSTICS_TOPIC)  # the recorder kept it
+    return bag, messages
 
 
 def msg_class(type_name: str):
@@ -155,8 +159,9 @@ def test_rate_2_halves_the_duration_and_publishes_clock(session, tmp_path, ros_c
     for _, raw in col.got['/clock']:
         sec = int.from_bytes(raw[4:8], 'little', signed=True)
         clocks.append(sec * 10**9 + int.from_bytes(raw[8:12], 'little'))
-    start = min(ts for v in recorded.values() for ts, _ in v)
-    end = max(ts for v in recorded.values() for ts, _ in v)
+    whole = read_bag_messages(bag).values()  # the clock is the bag's: /diagnostics too
+    start = min(ts for v in whole for ts, _ in v)
+    end = max(ts for v in whole for ts, _ in v)
     assert clocks == sorted(clocks)
     assert start <= clocks[0] and clocks[-1] <= end
     assert end - clocks[-1] < 0.1e9
@@ -252,16 +257,20 @@ def test_start_offset_skips_the_beginning(session, tmp_path, ros_context, spinne
     bag, recorded = session
     node = spinner.add(Node('replay_probe', context=ros_context))
     col = Collector(node, {RGB: TYPES[RGB]})
+    # start_offset counts from the bag's first message (a /diagnostics one may come first):
+    # skip that lead and 1.5 s of the images
+    bag_start = min(ts for v in read_bag_messages(bag).values() for ts, _ in v)
+    start = min(ts for v in recorded.values() for ts, _ in v)
+    offset = (start - bag_start) / 1e9 + 1.5
     proc = start_replay(tmp_path, {'bag': str(bag), 'start_paused': True, 'topics': [RGB],
-                                   'start_offset': 1.5, 'rate': 2.0})
+                                   'start_offset': offset, 'rate': 2.0})
     try:
         play_paused_then_resume(node, col, proc, [RGB])
         assert finish(proc) == 0, proc.log_path.read_text()
     finally:
         proc.stop()
     time.sleep(0.2)
-    start = min(ts for v in recorded.values() for ts, _ in v)
-    want = [raw for ts, raw in recorded[RGB] if ts >= start + 1_500_000_000]
+    want = [raw for ts, raw in recorded[RGB] if ts >= bag_start + round(offset * 1e9)]
     assert 0 < len(want) < len(recorded[RGB])
     assert col.raws(RGB) == want
 

@@ -8,6 +8,7 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 
+from stereofas_ros.contract import DIAGNOSTICS_TOPIC
 from stereofas_ros.errors import ConfigError
 
 
@@ -96,12 +97,14 @@ ALL_TOPICS = 'all'
 
 def select_topics(available: Iterable[str], selection: Sequence[str]) -> list[str]:
     """The topics of ``available`` named by ``selection``: exact names or fnmatch patterns
-    (``/camera/rgb/*``); empty, ``['']`` or ``['all']`` selects everything. Raises
-    :class:`ConfigError` for an entry that matches nothing (listing what there is)."""
+    (``/camera/rgb/*``); empty, ``['']`` or ``['all']`` selects everything but the recorded
+    ``/diagnostics`` (old statuses of nodes long gone would mix with the live ones: name it to
+    replay it). Raises :class:`ConfigError` for an entry that matches nothing (listing what
+    there is)."""
     topics = sorted(available)
     wanted = [s for s in selection if s]
     if not wanted or wanted == [ALL_TOPICS]:
-        return topics
+        return [t for t in topics if t != DIAGNOSTICS_TOPIC]
     chosen: list[str] = []
     for entry in wanted:
         hits = [t for t in topics if t == entry or fnmatch.fnmatchcase(t, entry)]

@@ -71,6 +71,16 @@ def accuracy(rig, frame, result) -> tuple[float, float, float, int]:
     return float(result.valid[mask].mean()), float(ok[mask].mean()), rmse, int(mask.sum())
 
 
+def min_face_pixels(rig) -> int:
+    """The floor on the eroded face's pixel count: 3000 px on the nominal rig this test was
+    written for (fx = fy = 560 at 640x400), scaled by the face's image area, fx fy / 560^2
+    (the paper's IR camera, fx 452.9, fy 475.6, gives ~2060: the face at 1.0 m covers
+    2143 px after the erosion). A rig constant, not a tolerance: it checks that the face is
+    in view at all."""
+    k = rig.ir.intrinsics
+    return int(3000 * k.fx * k.fy / 560.0 ** 2)
+
+
 def _case_id(p) -> str:
     return f'{p[0].value}-{p[1]}m'
 
@@ -81,7 +91,7 @@ def test_accuracy_astra_pattern(rig, case):
     cam, frame, ref = _render(rig, material, distance, 'astra')
     matcher = SpeckleDepth(rig.ir, rig.projector, ref)
     valid, ok, rmse, n = accuracy(rig, frame, matcher.compute(frame.speckle))
-    assert n > 3000
+    assert n > min_face_pixels(rig)
     assert valid >= 0.98 and ok >= 0.98, (valid, ok)
     assert rmse <= 0.3, rmse
 
@@ -93,15 +103,16 @@ def test_accuracy_kinect_pattern(rig, case):
     cam, frame, ref = _render(rig, material, distance, KINECT)
     matcher = SpeckleDepth(rig.ir, rig.projector, ref)
     valid, ok, rmse, n = accuracy(rig, frame, matcher.compute(frame.speckle))
-    assert n > 3000
+    assert n > min_face_pixels(rig)
     assert valid >= 0.98 and ok >= 0.98, (valid, ok)
     assert rmse <= 0.3, rmse
 
 
 def test_uint8_reference_and_uint16_speckle_are_accepted(rig):
     cam, frame, ref = _render(rig, Material.PRINT, 0.5, 'astra')
-    a = SpeckleDepth(560.0, rig.projector, np.clip(ref // 128, 0, 255).astype(np.uint8))
-    b = SpeckleDepth(560.0, rig.projector, ref)
+    # the rig's focal length (this test had the nominal rig's 560 px written in)
+    a = SpeckleDepth(rig.ir, rig.projector, np.clip(ref // 128, 0, 255).astype(np.uint8))
+    b = SpeckleDepth(rig.ir, rig.projector, ref)
     ra = a.compute(frame.speckle)
     rb = b.compute(frame.speckle.astype(np.uint16) * 256)
     assert accuracy(rig, frame, ra)[1] >= 0.98

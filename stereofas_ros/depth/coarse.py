@@ -10,36 +10,20 @@ from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.prefilter import PreparedImage, to_u8
 from stereofas_ros.depth.scratch import Scratch, as_mask
 
-_SMALL_QUARTER_WIDTH = 256  # a narrower quarter image: see _coarse_block, half_steps
 _BM_CAP = 31  # coarse StereoBM prefilter cap (<= 31 takes its fast 16-bit path)
 
 
 def coarse_level(right: PreparedImage, config: MatcherConfig) -> int:
     """The pyramid level of the coarse search: 1 (half resolution) or, for images prepared
-    with a quarter-resolution level (from 512 px wide, see :func:`prepare_image`) whose
-    disparity range allows it, 2."""
+    with a quarter-resolution level (from 1024 px wide, see :func:`prepare_image`) whose
+    disparity range allows it, 2. Either way the coarse grid is some 320 px wide or more:
+    on a coarser one (640 px images at quarter resolution: 160 px) the speckle is a pixel
+    or two across, too fine for that grid, and a SAD block covers 36 px or more of the full
+    image, most of a face at 1 m (~43 x 71 px through the paper's IR camera): blocks there
+    mix the face with the wall behind it, and on blurred skin the quarter-resolution dots
+    have too little contrast to tell candidates apart (measured: up to a third of such a
+    face wrong by more than 1 px, or lost)."""
     return 2 if right.quarter is not None and config.min_disparity % 4 == 0 else 1
-
-
-def _small_quarter(right: PreparedImage, level: int) -> bool:
-    """A quarter-resolution search on an image under 4 * _SMALL_QUARTER_WIDTH px wide: there
-    the speckle is only a pixel or two across at quarter resolution, too fine for that grid."""
-    return level == 2 and right.quarter_u8 is not None and \
-        right.quarter_u8.shape[1] < _SMALL_QUARTER_WIDTH
-
-
-def _coarse_block(right: PreparedImage, config: MatcherConfig, level: int) -> int:
-    """The coarse SAD block: ``block_size``, 2 px less on a small quarter-resolution grid,
-    where a block covers 16x its area in full-resolution pixels (on the synthetic faces at
-    640x400, 9 of 11 gave 99.7 % of the face within 1 %, 11 gave 98.1 % and 7 98.8 %)."""
-    return max(5, config.block_size - 2) if _small_quarter(right, level) else config.block_size
-
-
-def half_steps(right: PreparedImage, level: int) -> str:
-    """Half-resolution refinement steps after a quarter-resolution search (the step letters
-    of _lk_full in refine.py): a small quarter grid leaves the seed farther off, three steps
-    bring it in."""
-    return 'IIV' if _small_quarter(right, level) else 'I'
 
 
 def _seed_fill(d: np.ndarray, v: np.ndarray, ws: Scratch, levels: int = 4
@@ -106,7 +90,7 @@ def coarse_search(left_norm: np.ndarray, right: PreparedImage, config: MatcherCo
         lc = cv2.pyrDown(lh, dst=ws('co_lq', ((lh.shape[0] + 1) // 2, (lh.shape[1] + 1) // 2)))
         ref_u8, scale = right.quarter_u8, right.quarter_scale
     shape = lc.shape
-    block = _coarse_block(right, config, level)
+    block = config.block_size
     # the matcher keeps its work buffers between calls: one per thread and setting
     key = ('bm', level, block, config.num_disparities, config.min_disparity,
            config.uniqueness_ratio, config.speckle_window, config.speckle_range)

@@ -16,11 +16,12 @@ class MatcherConfig:
     """Parameters of :func:`match_disparity` (disparities in full-resolution pixels).
 
     block_size: matching window (odd, 5..31 px). The coarse SAD search uses this block at
-        its resolution (2 px less at quarter resolution below 1024 px wide); the sub-pixel
-        refinement uses a Gaussian window of sigma ``block_size / 4.4`` at full resolution.
+        its resolution; the sub-pixel refinement uses a Gaussian window of sigma
+        ``block_size / 4.4`` at full resolution.
     min_disparity, num_disparities: searched range ``[min, min + num)``; num a positive
         multiple of 32 (a multiple of 16 at half resolution). The default -32..63 covers
-        0.22 m to 4 m on the default rig (f b = 22.4 px m, z0 = 0.6 m).
+        0.19 m to infinity on the default rig (f b = 18.1 px m, z0 = 0.6 m: d = -30.2 px at
+        infinity).
     uniqueness_ratio: coarse SAD uniqueness margin in percent (0 disables).
     texture_threshold: minimum local standard deviation of the prefiltered image, in 8-bit
         DN (uint16 input is taken as DN x 256); below it a pixel is invalid.

@@ -14,22 +14,27 @@ and is up-sampled (pyrUp) once, at the end:
 1. prefilter (:mod:`.prefilter`): a light Gaussian blur, then local mean /
    standard-deviation normalisation (removes uneven IR brightness: the zero-order spot, skin
    vs background reflectance, fall-off with distance) and a vertical high-pass; the local
-   standard deviation is also the texture measure;
-2. coarse search (:mod:`.coarse`): SAD block matching (cv2.StereoBM) at quarter resolution
-   (from 512 px wide and a ``min_disparity`` divisible by 4; else at half resolution) over
-   the whole disparity range (a negative ``min_disparity`` covers surfaces farther than z0;
-   both images are padded on the left so that StereoBM matches every column), with its
+   standard deviation is also the texture measure. The speckle reference (a wall's sharp
+   dots) is blurred a little more first, to sit between sharp surfaces and skin, whose
+   dots sub-surface scattering blurs (``REFERENCE_BLUR_PX``);
+2. coarse search (:mod:`.coarse`): SAD block matching (cv2.StereoBM) at half resolution
+   (at quarter resolution from 1024 px wide, with a ``min_disparity`` divisible by 4: the
+   coarse grid stays ~320 px wide or more, fine enough for a face at 1 m) over the whole
+   disparity range (a negative ``min_disparity`` covers surfaces farther than z0; both
+   images are padded on the left so that StereoBM matches every column), with its
    uniqueness and speckle filters; pixels it rejects are filled from the accepted ones
-   around them (normalised convolution over a Gaussian pyramid), then one round of
-   slanted-plane propagation along rows lets each pixel adopt a neighbour's plane where that
-   matches better, and one Lucas-Kanade step at that resolution, then Lucas-Kanade steps at
-   half resolution after a quarter-resolution search (three below 1024 px wide, one above);
+   around them (normalised convolution over a Gaussian pyramid), then one Lucas-Kanade
+   step at that resolution; after a quarter-resolution search, first one round of
+   slanted-plane propagation along rows (each pixel may adopt a neighbour's plane where
+   that matches better: the quarter-resolution block is wide and errs near depth edges)
+   and after it one Lucas-Kanade step at half resolution;
 3. sub-pixel refinement (:mod:`.refine`, :mod:`.warp`): two 1-D Lucas-Kanade steps on the
    full-resolution normalised images with a per-pixel warp of the reference (sampled from a
-   cubic up-sampling, so sub-pixel shifts are not biased towards integers) and
-   Gaussian-weighted windows whose sums are taken on the half-resolution grid; the second
-   step estimates each window's disparity (the windowed mean plus the increment) except at
-   depth edges;
+   cubic up-sampling, so sub-pixel shifts are not biased towards integers; the gradient is
+   the up-sampling's derivative, warped likewise, so that a step is a full Gauss-Newton
+   step) and Gaussian-weighted windows whose sums are taken on the half-resolution grid;
+   the second step estimates each window's disparity (the windowed mean plus the
+   increment) except at depth edges;
 4. validity, on the half-resolution grid (:mod:`.refine`, :mod:`.filters`): texture
    threshold, the normalised matching residual of the refined disparity, convergence of the
    refinement, left-right consistency (as an ordering test: pixels whose reference column is
@@ -67,6 +72,7 @@ from stereofas_ros.depth.geometry import (
     depth_to_mm,
 )
 from stereofas_ros.depth.prefilter import (
+    REFERENCE_BLUR_PX,
     PreparedImage,
     as_float_dn,
     check_image,
@@ -218,7 +224,7 @@ class SpeckleDepth:
 
     def set_reference(self, reference: np.ndarray) -> None:
         """Replace the reference image (e.g. after a live reload)."""
-        self._ref = prepare_image(reference, self.config, 'reference')
+        self._ref = prepare_image(reference, self.config, 'reference', REFERENCE_BLUR_PX)
 
     def compute(self, speckle: np.ndarray) -> DepthResult:
         """Depth of one speckle frame ((H, W) uint8 or uint16, the reference's size)."""

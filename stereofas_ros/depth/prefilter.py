@@ -13,13 +13,28 @@ from stereofas_ros.depth.scratch import Scratch
 from stereofas_ros.depth.warp import Warper
 from stereofas_ros.errors import ImageFormatError
 
-_PRE_SIGMA = 0.7  # px, Gaussian blur before normalisation (band-limits sharp dots)
+# px, Gaussian blur before normalisation (band-limits sharp dots). 0.7 px before the
+# paper's IR camera (~19 % shorter focal: finer speckle in pixels): at 0.3 px the dots keep
+# more of their fine structure for the refinement to lock on to (live skin at 1.0 m, frames
+# 0-33, with REFERENCE_BLUR_PX: 95.8-99.3 % of the face within 1 % at 0.7 px, 99.5-100 % at
+# 0.3 px)
+_PRE_SIGMA = 0.3
 _NORM_SIGMA = 0.8  # px, Gaussian scale of the local mean / std normalisation
 _VHP_SIGMA = 2.0  # px, vertical scale of the column-wise high-pass after normalisation
 NORM_EPS = 0.25
 """DN^2, keeps the normalisation finite on flat, dark areas (the local variance the
 prefilter hands on includes it)."""
-_QUARTER_MIN_WIDTH = 512  # from this width the coarse search runs at quarter resolution
+_QUARTER_MIN_WIDTH = 1024  # from this width the coarse search runs at quarter resolution
+REFERENCE_BLUR_PX = 0.7
+"""Gaussian blur (sigma, px) that :class:`~stereofas_ros.depth.matcher.SpeckleDepth` gives
+its reference before the prefilter. The reference is a wall's sharp dots; skin (and a
+silicone mask) scatters the laser under the surface and blurs its dots (the synthetic
+camera: 0.9 px, 0.6 px), and matching blurred dots against sharp ones leaves a windowed
+residual that is not a shift but moves the sub-pixel estimate at random (on live skin at
+1.0 m with the face's 960 nm features taken out, the disparity error SD fell from 0.067 to
+0.034 px with the reference blurred as much as the skin). 0.7 px sits between the sharp
+surfaces (paper, screen, resin, walls) and skin: sigma^2 differs by at most 0.5 px^2 either
+way. (Not for binocular matching: both views see the same surface.)"""
 
 
 def ksize(sigma: float) -> int:
@@ -145,13 +160,20 @@ class PreparedImage:
 
 
 def prepare_image(img: np.ndarray, config: MatcherConfig | None = None,
-                  name: str = 'reference') -> PreparedImage:
-    """Prefilter and up-sample a right / reference image (uint8 or uint16, (H, W))."""
+                  name: str = 'reference', blur_px: float = 0.0) -> PreparedImage:
+    """Prefilter and up-sample a right / reference image (uint8 or uint16, (H, W)).
+
+    blur_px: a Gaussian blur (sigma, px) of the image before the prefilter (see
+    :data:`REFERENCE_BLUR_PX`); 0 = none."""
     config = config or MatcherConfig()
-    norm, _ = prefilter(as_float_dn(img, name), config.prefilter)
+    dn = as_float_dn(img, name)
+    if blur_px > 0:
+        dn = gauss(dn, blur_px, dst=dn)
+    norm, _ = prefilter(dn, config.prefilter)
     half = cv2.pyrDown(norm)
     scale = _u8_scale(half)
-    prepared = PreparedImage(norm.shape, norm, Warper(norm), Warper(half),
+    prepared = PreparedImage(norm.shape, norm, Warper(norm, gradient=True),
+                             Warper(half, gradient=True),
                              to_u8(half, scale), scale)
     if norm.shape[1] >= _QUARTER_MIN_WIDTH:
         quarter = cv2.pyrDown(half)

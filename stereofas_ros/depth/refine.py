@@ -12,15 +12,15 @@ import cv2
 import numpy as np
 
 from stereofas_ros.depth.bands import half_rows
-from stereofas_ros.depth.coarse import half_steps
 from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.prefilter import NORM_EPS, PreparedImage, gauss
 from stereofas_ros.depth.scratch import Scratch, as_mask, thread_scratch
 from stereofas_ros.depth.warp import SubWarper
 
 _MAX_STEP_PX = 2.0  # refinement may move a seed this far before the pixel is rejected
-_PROP = (4,)  # half-resolution propagation distances (px)
+_PROP = (4,)  # propagation distances (px) on a quarter-resolution coarse grid
 _STEPS = 'IV'  # full-resolution refinement steps (see _lk_full)
+_HALF_STEPS = 'I'  # half-resolution steps after a quarter-resolution search
 _GUARD_PX = 0.5  # the final step smooths only where that moves d by less than this (px)
 _MEAN_SCALE = 1.2  # the final step's mean of d: window sigma / the refinement's
 
@@ -47,6 +47,8 @@ def _propagate(warper: SubWarper, target: np.ndarray, d: np.ndarray, sigma: floa
     Returns the disparity and its warp (the warp is per pixel, so it is assembled from the
     candidates' warps as the disparity is)."""
     shape = d.shape
+    if not steps:
+        return d, warper.warp(d, ws, 'pr0_w')
     cost, rw = _sq_cost(warper, target, d, sigma, ws, 'pr0')
     better = ws('pr_better', shape, np.uint8)
     for j, k in enumerate(steps):
@@ -109,7 +111,7 @@ def _lk_full(warper: SubWarper, target: np.ndarray, dh: np.ndarray, steps: str,
         if i == len(steps) - 1:  # the residual, for validity
             r2 = gauss(cv2.pyrDown(cv2.multiply(r, r, dst=ws('pf_t', full)), dst=hd),
                        sigma_h, dst=ws('lf_r2', half))
-        g = cv2.Sobel(rw, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, dst=ws('pf_n', full))
+        g = warper.gradient(ws('pf_v', full), ws('pf_n', full))  # (pf_v: warp_half's map)
         if a_inv is None:
             a = gauss(cv2.pyrDown(cv2.multiply(g, g, dst=rw), dst=hd), sigma_h,
                       dst=ws('lf_ainv', half))
@@ -150,15 +152,15 @@ def refine_band(left_norm: np.ndarray, lh: np.ndarray, lc: np.ndarray, dc: np.nd
     if config.subpixel:
         warper = SubWarper(right.half if level == 1 else right.quarter, c_rows, coarse)
         scale = max(1, int(round(coarse[1] / 320)))  # distances grow with the image
-        dc, rw = _propagate(warper, lc, dc, 0.6 * sigma, tuple(k * scale for k in _PROP),
-                            ws)
+        prop = tuple(k * scale for k in _PROP) if level == 2 else ()
+        dc, rw = _propagate(warper, lc, dc, 0.6 * sigma, prop, ws)
         dc = _lk_half(warper, lc, dc, rw, 0.6 * sigma, ws)
     dc = cv2.multiply(dc, 2.0, dst=ws('rb_dc', coarse))  # in level-(level - 1) pixels
     if level == 2:  # steps at half resolution, then on the half-resolution grid
         lh = lh[h_rows]
         if config.subpixel:
             dc, _ = _lk_full(SubWarper(right.half, h_rows, lh.shape), lh, dc,
-                             half_steps(right, level), sigma_h, ws)
+                             _HALF_STEPS, sigma_h, ws)
         half = lh.shape
         dc = cv2.pyrUp(cv2.multiply(dc, 2.0, dst=ws('rb_dc', coarse)),
                        dstsize=(half[1], half[0]), dst=ws('rb_dh', half))

@@ -30,8 +30,8 @@ and is up-sampled (pyrUp) once, at the end:
    and after it one Lucas-Kanade step at half resolution;
 3. sub-pixel refinement (:mod:`.refine`, :mod:`.warp`): two 1-D Lucas-Kanade steps on the
    full-resolution normalised images with a per-pixel warp of the reference (sampled from a
-   cubic up-sampling, so sub-pixel shifts are not biased towards integers; the gradient is
-   the up-sampling's derivative, warped likewise, so that a step is a full Gauss-Newton
+   cubic up-sampling, so sub-pixel shifts are not biased towards integers; its gradient by
+   a 5-tap derivative, exact enough on the fine speckle that a step is a full Gauss-Newton
    step) and Gaussian-weighted windows whose sums are taken on the half-resolution grid;
    the second step estimates each window's disparity (the windowed mean plus the
    increment) except at depth edges;

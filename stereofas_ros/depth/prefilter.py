@@ -172,8 +172,7 @@ def prepare_image(img: np.ndarray, config: MatcherConfig | None = None,
     norm, _ = prefilter(dn, config.prefilter)
     half = cv2.pyrDown(norm)
     scale = _u8_scale(half)
-    prepared = PreparedImage(norm.shape, norm, Warper(norm, gradient=True),
-                             Warper(half, gradient=True),
+    prepared = PreparedImage(norm.shape, norm, Warper(norm), Warper(half),
                              to_u8(half, scale), scale)
     if norm.shape[1] >= _QUARTER_MIN_WIDTH:
         quarter = cv2.pyrDown(half)

@@ -15,23 +15,11 @@ OVERSAMPLE = 2
 class Warper:
     """A normalised image up-sampled OVERSAMPLE x along rows (cubic), so that sampling it
     at fractional columns ``u - d(u, v)`` with linear interpolation is nearly cubic-exact
-    (the speckle is band-limited by the prefilter's blur).
+    (the speckle is band-limited by the prefilter's blur)."""
 
-    gradient: also keep ``up_dx``, the row derivative of the up-sampled image (a central
-    difference on its OVERSAMPLE x finer grid, per full pixel), for
-    :meth:`SubWarper.gradient`. A central difference on the warped image itself (1 px
-    apart) underestimates the derivative of the fine speckle: by sin(w) / w, about 0.65 at
-    its typical w ~ 1.5 rad / px, which makes every Gauss-Newton step overshoot by ~1.5x
-    (the refinement then oscillates about the match instead of converging to it; on a
-    wall at z0 matched against itself: 0.011 px of bias). On the 2x grid it is
-    sin(w / 2) / (w / 2), 0.91.
-    """
-
-    def __init__(self, img: np.ndarray, gradient: bool = False) -> None:
+    def __init__(self, img: np.ndarray) -> None:
         h, w = img.shape
         self.up = cv2.resize(img, (w * OVERSAMPLE, h), interpolation=cv2.INTER_CUBIC)
-        self.up_dx = (cv2.Sobel(self.up, cv2.CV_32F, 1, 0, ksize=1, scale=0.5 * OVERSAMPLE)
-                      if gradient else None)
         self.cols = np.ascontiguousarray(np.broadcast_to(
             (np.arange(w, dtype=np.float32) * OVERSAMPLE + (OVERSAMPLE - 1) / 2.0)[None, :],
             (h, w)))
@@ -46,8 +34,6 @@ class SubWarper:
 
     def __init__(self, base: Warper, rows: slice, shape: tuple[int, int]) -> None:
         self._up = base.up[rows.start:rows.start + shape[0]]
-        self._up_dx = (None if base.up_dx is None
-                       else base.up_dx[rows.start:rows.start + shape[0]])
         self._cols = base.cols[: shape[0]]
         self._cols_h = base.cols_h[: (shape[0] + 1) // 2]
         self._r = base.rows[: shape[0]]
@@ -70,14 +56,6 @@ class SubWarper:
                        dst=ws(map_name or name + '_map', shape))
         return self._remap(mx, ws(name, shape))
 
-    def gradient(self, mx: np.ndarray, out: np.ndarray) -> np.ndarray:
-        """The row derivative of the warp whose sampling map is ``mx`` (the map a
-        :meth:`warp_half` left in its map array), into ``out``: the base's ``up_dx``
-        sampled there (it needs a Warper made with ``gradient=True``)."""
-        assert self._up_dx is not None, 'a Warper made with gradient=True'
-        return self._remap(mx, out, self._up_dx)
-
-    def _remap(self, mx: np.ndarray, out: np.ndarray, img: np.ndarray | None = None
-               ) -> np.ndarray:
-        return cv2.remap(self._up if img is None else img, mx, self._r, cv2.INTER_LINEAR,
-                         dst=out, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    def _remap(self, mx: np.ndarray, out: np.ndarray) -> np.ndarray:
+        return cv2.remap(self._up, mx, self._r, cv2.INTER_LINEAR, dst=out,
+                         borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -25,10 +25,10 @@ _GUARD_PX = 0.5  # the final step smooths only where that moves d by less than t
 _MEAN_SCALE = 1.2  # the final step's mean of d: window sigma / the refinement's
 
 
-# A 5-tap derivative along rows, least-squares fitted to i w over |w| <= 0.7 pi: its
-# response is within 5 % of the true derivative up to w = 2 rad / px (a central difference:
-# sin(w) / w, 0.66 at w = 1.5, 0.45 at 2).
-_DERIV5 = np.array([[0.24348, -0.85043, 0.0, 0.85043, -0.24348]], np.float32)
+# A 5-tap derivative along rows: exact at low frequencies, least-squares fitted to i w over
+# |w| <= 0.7 pi, so that its response is 0.92-1.12 of the true derivative up to w = 2 rad/px
+# (a central difference's: sin(w) / w, 0.66 at w = 1.5, 0.45 at 2).
+_DERIV5 = np.array([[0.17961, -0.85921, 0.0, 0.85921, -0.17961]], np.float32)
 _ONE = np.ones((1, 1), np.float32)
 
 
@@ -39,7 +39,7 @@ def row_derivative(img: np.ndarray, out: np.ndarray) -> np.ndarray:
     about 0.65 at its typical w ~ 1.5 rad / px): a Gauss-Newton step with it overshoots by
     ~1.5x, and two steps leave a third of the seed's error, oscillating about the match
     (matching the reference image against itself: 0.011 px of bias left from StereoBM's
-    seed, 0.0002 px with this filter)."""
+    seed, under 0.0001 px with this filter)."""
     return cv2.sepFilter2D(img, cv2.CV_32F, _DERIV5, _ONE, dst=out)
 
 
@@ -170,6 +170,11 @@ def refine_band(left_norm: np.ndarray, lh: np.ndarray, lc: np.ndarray, dc: np.nd
     if config.subpixel:
         warper = SubWarper(right.half if level == 1 else right.quarter, c_rows, coarse)
         scale = max(1, int(round(coarse[1] / 320)))  # distances grow with the image
+        # Propagation after a quarter-resolution search only: its wide block errs near
+        # depth edges, which neighbours' planes mend; on the half-resolution grid a
+        # neighbour 4 px (8 full px) off is across the outline of a small face as often
+        # (live skin at 1.0 m, the worst of frames 0-33: 98.0 % within 1 % with it, 99.5 %
+        # without).
         prop = tuple(k * scale for k in _PROP) if level == 2 else ()
         dc, rw = _propagate(warper, lc, dc, 0.6 * sigma, prop, ws)
         dc = _lk_half(warper, lc, dc, rw, 0.6 * sigma, ws)

@@ -12,17 +12,35 @@ import cv2
 import numpy as np
 
 from stereofas_ros.depth.bands import half_rows
-from stereofas_ros.depth.coarse import half_steps
 from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.prefilter import NORM_EPS, PreparedImage, gauss
 from stereofas_ros.depth.scratch import Scratch, as_mask, thread_scratch
 from stereofas_ros.depth.warp import SubWarper
 
 _MAX_STEP_PX = 2.0  # refinement may move a seed this far before the pixel is rejected
-_PROP = (4,)  # half-resolution propagation distances (px)
+_PROP = (4,)  # propagation distances (px) on a quarter-resolution coarse grid
 _STEPS = 'IV'  # full-resolution refinement steps (see _lk_full)
+_HALF_STEPS = 'I'  # half-resolution steps after a quarter-resolution search
 _GUARD_PX = 0.5  # the final step smooths only where that moves d by less than this (px)
 _MEAN_SCALE = 1.2  # the final step's mean of d: window sigma / the refinement's
+
+
+# A 5-tap derivative along rows: exact at low frequencies, least-squares fitted to i w over
+# |w| <= 0.7 pi, so that its response is 0.92-1.12 of the true derivative up to w = 2 rad/px
+# (a central difference's: sin(w) / w, 0.66 at w = 1.5, 0.45 at 2).
+_DERIV5 = np.array([[0.17961, -0.85921, 0.0, 0.85921, -0.17961]], np.float32)
+_ONE = np.ones((1, 1), np.float32)
+
+
+def row_derivative(img: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """The derivative along rows of ``img`` (per px) into ``out``, a 5-tap filter.
+
+    A central difference underestimates the derivative of the fine speckle (by sin(w) / w,
+    about 0.65 at its typical w ~ 1.5 rad / px): a Gauss-Newton step with it overshoots by
+    ~1.5x, and two steps leave a third of the seed's error, oscillating about the match
+    (matching the reference image against itself: 0.011 px of bias left from StereoBM's
+    seed, under 0.0001 px with this filter)."""
+    return cv2.sepFilter2D(img, cv2.CV_32F, _DERIV5, _ONE, dst=out)
 
 
 def _sq_cost(warper: SubWarper, target: np.ndarray, d: np.ndarray, sigma: float,
@@ -47,6 +65,8 @@ def _propagate(warper: SubWarper, target: np.ndarray, d: np.ndarray, sigma: floa
     Returns the disparity and its warp (the warp is per pixel, so it is assembled from the
     candidates' warps as the disparity is)."""
     shape = d.shape
+    if not steps:
+        return d, warper.warp(d, ws, 'pr0_w')
     cost, rw = _sq_cost(warper, target, d, sigma, ws, 'pr0')
     better = ws('pr_better', shape, np.uint8)
     for j, k in enumerate(steps):
@@ -109,7 +129,7 @@ def _lk_full(warper: SubWarper, target: np.ndarray, dh: np.ndarray, steps: str,
         if i == len(steps) - 1:  # the residual, for validity
             r2 = gauss(cv2.pyrDown(cv2.multiply(r, r, dst=ws('pf_t', full)), dst=hd),
                        sigma_h, dst=ws('lf_r2', half))
-        g = cv2.Sobel(rw, cv2.CV_32F, 1, 0, ksize=1, scale=0.5, dst=ws('pf_n', full))
+        g = row_derivative(rw, ws('pf_n', full))
         if a_inv is None:
             a = gauss(cv2.pyrDown(cv2.multiply(g, g, dst=rw), dst=hd), sigma_h,
                       dst=ws('lf_ainv', half))
@@ -150,15 +170,20 @@ def refine_band(left_norm: np.ndarray, lh: np.ndarray, lc: np.ndarray, dc: np.nd
     if config.subpixel:
         warper = SubWarper(right.half if level == 1 else right.quarter, c_rows, coarse)
         scale = max(1, int(round(coarse[1] / 320)))  # distances grow with the image
-        dc, rw = _propagate(warper, lc, dc, 0.6 * sigma, tuple(k * scale for k in _PROP),
-                            ws)
+        # Propagation after a quarter-resolution search only: its wide block errs near
+        # depth edges, which neighbours' planes mend; on the half-resolution grid a
+        # neighbour 4 px (8 full px) off is across the outline of a small face as often
+        # (live skin at 1.0 m, the worst of frames 0-33: 98.0 % within 1 % with it, 99.5 %
+        # without).
+        prop = tuple(k * scale for k in _PROP) if level == 2 else ()
+        dc, rw = _propagate(warper, lc, dc, 0.6 * sigma, prop, ws)
         dc = _lk_half(warper, lc, dc, rw, 0.6 * sigma, ws)
     dc = cv2.multiply(dc, 2.0, dst=ws('rb_dc', coarse))  # in level-(level - 1) pixels
     if level == 2:  # steps at half resolution, then on the half-resolution grid
         lh = lh[h_rows]
         if config.subpixel:
             dc, _ = _lk_full(SubWarper(right.half, h_rows, lh.shape), lh, dc,
-                             half_steps(right, level), sigma_h, ws)
+                             _HALF_STEPS, sigma_h, ws)
         half = lh.shape
         dc = cv2.pyrUp(cv2.multiply(dc, 2.0, dst=ws('rb_dc', coarse)),
                        dstsize=(half[1], half[0]), dst=ws('rb_dh', half))

@@ -9,6 +9,7 @@ import numpy as np
 from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.prefilter import PreparedImage, to_u8
 from stereofas_ros.depth.scratch import Scratch, as_mask
+from stereofas_ros.errors import ImageFormatError
 
 _BM_CAP = 31  # coarse StereoBM prefilter cap (<= 31 takes its fast 16-bit path)
 
@@ -88,6 +89,9 @@ def coarse_search(left_norm: np.ndarray, right: PreparedImage, config: MatcherCo
     lc, ref_u8, scale = lh, right.half_u8, right.u8_scale
     if level == 2:
         lc = cv2.pyrDown(lh, dst=ws('co_lq', ((lh.shape[0] + 1) // 2, (lh.shape[1] + 1) // 2)))
+        if right.quarter_u8 is None:
+            raise ImageFormatError('expected a reference prepared at quarter resolution,'
+                                   ' got none')
         ref_u8, scale = right.quarter_u8, right.quarter_scale
     shape = lc.shape
     block = config.block_size

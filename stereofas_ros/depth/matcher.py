@@ -195,6 +195,14 @@ def match_disparity(left: np.ndarray, right: PreparedImage, config: MatcherConfi
     return _full_disparity(dh, valid), valid
 
 
+
+def focal_of(fx: float | object) -> float:
+    """The focal length (px) of a number or of anything with ``intrinsics.fx`` (a model)."""
+    value = getattr(getattr(fx, 'intrinsics', None), 'fx', fx)
+    if not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ImageFormatError(f'expected a focal length or a camera model, got {fx!r}')
+    return float(value)
+
 class SpeckleDepth:
     """Monocular speckle depth against the reference image recorded at z0.
 
@@ -207,7 +215,7 @@ class SpeckleDepth:
                  config: MatcherConfig | None = None) -> None:
         self.config = config or MatcherConfig()
         self.config.validate()
-        fx_val = float(getattr(getattr(fx, 'intrinsics', None), 'fx', fx))
+        fx_val = focal_of(fx)
         check_geometry(fx_val, projector.baseline_m, projector.z0_m)
         self.fx = fx_val
         self.projector = projector
@@ -258,7 +266,7 @@ class BinocularDepth:
                  config: MatcherConfig | None = None) -> None:
         self.config = config or MatcherConfig(min_disparity=0, num_disparities=128)
         self.config.validate()
-        self.fx = float(getattr(getattr(fx, 'intrinsics', None), 'fx', fx))
+        self.fx = focal_of(fx)
         depth_from_disparity_binocular(0.0, self.fx, baseline_m, doffs)  # validates
         self.baseline_m = baseline_m
         self.doffs = float(doffs)

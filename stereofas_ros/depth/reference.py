@@ -24,12 +24,10 @@ def build_reference(frames: Sequence[np.ndarray], scale: float = 128.0) -> np.nd
     """
     if len(frames) == 0:
         raise CalibrationError('expected at least one frame, got none')
-    acc = None
+    acc: np.ndarray = np.zeros(as_float_dn(frames[0], 'frame 0').shape, np.float64)
     for i, f in enumerate(frames):
         x = as_float_dn(f, f'frame {i}')
-        if acc is None:
-            acc = np.zeros(x.shape, np.float64)
-        elif x.shape != acc.shape:
+        if x.shape != acc.shape:
             raise ImageFormatError(
                 f'expected frames of {acc.shape[1]}x{acc.shape[0]}, got {x.shape[1]}x'
                 f'{x.shape[0]} (frame {i})'

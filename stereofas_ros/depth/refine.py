@@ -15,7 +15,8 @@ from stereofas_ros.depth.bands import half_rows
 from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.prefilter import NORM_EPS, PreparedImage, gauss
 from stereofas_ros.depth.scratch import Scratch, as_mask, thread_scratch
-from stereofas_ros.depth.warp import SubWarper
+from stereofas_ros.depth.warp import SubWarper, Warper
+from stereofas_ros.errors import ImageFormatError
 
 _MAX_STEP_PX = 2.0  # refinement may move a seed this far before the pixel is rejected
 _PROP = (4,)  # propagation distances (px) on a quarter-resolution coarse grid
@@ -145,6 +146,8 @@ def _lk_full(warper: SubWarper, target: np.ndarray, dh: np.ndarray, steps: str,
                                dst=ws('lf_keep', half, np.uint8))
             cv2.copyTo(smooth, keep, inc)
         dh = inc
+    if r2 is None:
+        raise ImageFormatError(f'expected refinement steps, got {steps!r}')
     return dh, r2
 
 
@@ -168,7 +171,7 @@ def refine_band(left_norm: np.ndarray, lh: np.ndarray, lc: np.ndarray, dc: np.nd
     sigma = config.block_size / 4.4
     sigma_h = math.sqrt(max(sigma * sigma - 1.0, 0.25)) / 2.0
     if config.subpixel:
-        warper = SubWarper(right.half if level == 1 else right.quarter, c_rows, coarse)
+        warper = SubWarper(right.half if level == 1 else _quarter(right), c_rows, coarse)
         scale = max(1, int(round(coarse[1] / 320)))  # distances grow with the image
         # Propagation after a quarter-resolution search only: its wide block errs near
         # depth edges, which neighbours' planes mend; on the half-resolution grid a
@@ -206,3 +209,10 @@ def refine_band(left_norm: np.ndarray, lh: np.ndarray, lc: np.ndarray, dc: np.nd
     ok &= np.greater_equal(dh, np.float32(limits[0]), out=test)
     ok &= np.less_equal(dh, np.float32(limits[1]), out=test)  # and rejects NaN
     return dh, ok
+
+
+def _quarter(right: PreparedImage) -> Warper:
+    """The quarter-resolution warper of a reference prepared for a quarter search."""
+    if right.quarter is None:
+        raise ImageFormatError('expected a reference prepared at quarter resolution, got none')
+    return right.quarter

@@ -327,3 +327,13 @@ def test_conftest_removes_its_ros_home(tmp_path):
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert '1 passed' in proc.stdout
     assert sorted(p.name for p in tmp.iterdir()) == []
+
+
+def test_mypy_is_clean():
+    """``make lint``'s mypy: strict on the pure packages, the ROS glue checked leniently
+    (pyproject.toml [tool.mypy])."""
+    pytest.importorskip('mypy')
+    proc = subprocess.run([sys.executable, '-m', 'mypy', '--no-incremental'],
+                          capture_output=True, text=True, cwd=REPO, timeout=SUBPROCESS_TIMEOUT)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert 'Success: no issues found' in proc.stdout

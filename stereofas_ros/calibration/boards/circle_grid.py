@@ -14,11 +14,16 @@ from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_
 from stereofas_ros.calibration.boards.circles import (
     circle_candidates,
     correct_eccentricity,
-    find_circle_grid,
+    find_circle_grids,
+    opencv_circle_grids,
+    snap_to,
 )
+from stereofas_ros.calibration.boards.lattice import grid_lattice, lattice_grids
 from stereofas_ros.calibration.boards.ordering import (
     canonical_order,
     grid_symmetries,
+    homography_residual,
+    neighbour_spacing_px,
     row_pair_swap,
 )
 from stereofas_ros.errors import CalibrationError
@@ -171,6 +176,16 @@ class CircleGridBoard:
                 cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE))))
         return vals[0] < vals[1]
 
+    @functools.cached_property
+    def _lattice(self) -> np.ndarray:
+        return grid_lattice(self.object_points()[:, :2], self.spacing_m, self.asymmetric)
+
+    def _grids(self, centres: np.ndarray) -> list[np.ndarray]:
+        """Grids of the blob ``centres`` in some labelling: OpenCV's finders (see
+        :func:`find_circle_grids`) and the lattice finder (:func:`lattice_grids`)."""
+        return (find_circle_grids(centres, self.pattern_size, self.asymmetric)
+                + lattice_grids(centres, self._lattice))
+
     def detect(self, image: np.ndarray) -> Detection:
         """Find the grid, dark circles on light paper or light on dark (tried in that order).
 
@@ -178,6 +193,11 @@ class CircleGridBoard:
         ink-area centroids of the blobs (rings: of the annulus), made robust to the
         uneven lighting of IR images by a local normalisation, then corrected for the
         perspective bias of a tilted circle's centroid (``correct_bias``).
+
+        The blobs of each polarity and normalisation window go to OpenCV's grid finders
+        and to the lattice finder; OpenCV's plain ``findCirclesGrid`` on the image (its blob
+        detector, both polarities) is the fallback when none finds the grid. Of the grids
+        found (labelled canonically), the one whose centres fit a homography best is kept.
         """
         g = to_gray_float(image)
         h, w = g.shape
@@ -188,33 +208,47 @@ class CircleGridBoard:
         base = min(h, w)
         wins = sorted({max(15, (base // 12) | 1), max(21, (base // 6) | 1)})
         obj = self.object_points()
-        holes = None  # a ring board's grid found through its holes (the wrong polarity)
+        obj_xy = obj[:, :2]
+        alts = [row_pair_swap(self.cols, self.rows)] if self.asymmetric else []
+        # (residual px, seen through a ring board's holes (the wrong polarity), points)
+        found: list[tuple[float, bool, np.ndarray]] = []
+        blobs: dict[bool, np.ndarray] = {}
+
+        def add(grid: np.ndarray, dark_ink: bool) -> None:
+            pts = canonical_order(obj_xy, grid, self._symmetries, alts)
+            if pts is None:
+                return
+            holes = self.ring and self._ink_is_dark(g, pts) != dark_ink
+            found.append((homography_residual(obj_xy, pts), holes, pts))
+
         for dark_ink in (True, False):
             polarity = g if dark_ink else 1.0 - g
             for win in wins:
                 centres = circle_candidates(polarity, win, min_area, max_area)
-                found = find_circle_grid(centres, self.pattern_size, self.asymmetric)
-                if found is None:
-                    continue
-                alts = [row_pair_swap(self.cols, self.rows)] if self.asymmetric else []
-                pts = canonical_order(obj[:, :2], found, self._symmetries, alts)
-                if pts is None:
-                    continue
-                if self.ring and self._ink_is_dark(g, pts) != dark_ink:
-                    # light rings on dark paper seen as dark holes: try the other polarity
-                    holes = pts if holes is None else holes
-                    break
-                if self.correct_bias:
-                    pts = correct_eccentricity(obj[:, :2], pts, self.radius,
-                                               self.inner_radius if self.ring else None)
-                return Detection(True, pts.astype(np.float32), obj,
-                                 np.arange(n, dtype=np.int32), '', size)
-        if holes is not None:  # the holes are discs of the inner radius
-            if self.correct_bias:
-                holes = correct_eccentricity(obj[:, :2], holes, self.inner_radius)
-            return Detection(True, holes.astype(np.float32), obj,
-                             np.arange(n, dtype=np.int32), '', size)
-        return Detection.failed(
-            f'board not found: no {self.cols}x{self.rows}'
-            f' {"asymmetric " if self.asymmetric else ""}{"ring" if self.ring else "circle"}'
-            ' grid in the image', size)
+                blobs.setdefault(dark_ink, centres)
+                for grid in self._grids(centres):
+                    add(grid, dark_ink)
+            if any(not holes for _, holes, _ in found):
+                break  # the ink is of this polarity
+        if not any(not holes for _, holes, _ in found):
+            g8 = np.round(g * 255.0).astype(np.uint8)
+            for dark_ink in (True, False):
+                for grid in opencv_circle_grids(g8, self.pattern_size, self.asymmetric,
+                                                dark_ink):
+                    # OpenCV's blob centres snapped to the sub-pixel centroids
+                    tol = 0.25 * neighbour_spacing_px(grid)
+                    add(snap_to(grid, blobs.get(dark_ink, np.zeros((0, 2))), tol), dark_ink)
+        if not found:
+            return Detection.failed(
+                f'board not found: no {self.cols}x{self.rows}'
+                f' {"asymmetric " if self.asymmetric else ""}'
+                f'{"ring" if self.ring else "circle"} grid in the image', size)
+        _, holes, pts = min(found, key=lambda f: (f[1], f[0]))
+        if self.correct_bias:
+            if holes:  # the holes are discs of the inner radius
+                pts = correct_eccentricity(obj_xy, pts, self.inner_radius)
+            else:
+                pts = correct_eccentricity(obj_xy, pts, self.radius,
+                                           self.inner_radius if self.ring else None)
+        return Detection(True, pts.astype(np.float32), obj, np.arange(n, dtype=np.int32), '',
+                         size)

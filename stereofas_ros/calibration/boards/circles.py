@@ -1,5 +1,6 @@
-"""Circle (ring) centres: sub-pixel blob candidates, OpenCV's grid finder on them, and the
-perspective-bias (eccentricity) correction of the centroids."""
+"""Circle (ring) centres: sub-pixel blob candidates, OpenCV's grid finders on them and on the
+image (its blob detector), and the perspective-bias (eccentricity) correction of the
+centroids."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import math
 
 import cv2
 import numpy as np
+
+from stereofas_ros.calibration.boards.ordering import transpose_labels
 
 
 def circle_candidates(g: np.ndarray, win: int, min_area: float, max_area: float,
@@ -44,7 +47,18 @@ def circle_candidates(g: np.ndarray, win: int, min_area: float, max_area: float,
     lut = np.where(keep, np.arange(nlab), 0).astype(np.float32)
     kept = lut[lab]
     disk = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * grow + 1, 2 * grow + 1))
-    region = cv2.dilate(kept, disk).astype(np.int64).ravel()
+    region = cv2.dilate(kept, disk).astype(np.int64)
+    # where grown blobs overlap (circles less than 2 grow apart: small, foreshortened
+    # asymmetric grids), a pixel goes to the nearest blob, not to the larger label
+    lowest = cv2.erode(np.where(kept > 0, kept, np.float32(nlab)), disk)
+    overlap = (lowest < nlab) & (lowest != region)
+    if np.any(overlap):
+        _, near = cv2.distanceTransformWithLabels((kept == 0).astype(np.uint8), cv2.DIST_L2,
+                                                  5, labelType=cv2.DIST_LABEL_CCOMP)
+        to_blob = np.zeros(int(near.max()) + 1, np.int64)
+        to_blob[near[kept > 0]] = kept[kept > 0].astype(np.int64)
+        region = np.where(overlap, to_blob[near], region)
+    region = region.ravel()
     w = np.clip(n, -0.5, 1.5).astype(np.float64).ravel()
     ys, xs = np.divmod(np.arange(h * wd), wd)
     sw = np.bincount(region, weights=w, minlength=nlab)
@@ -102,25 +116,92 @@ def correct_eccentricity(obj_xy: np.ndarray, points: np.ndarray, radius: float,
     return cur.astype(np.float32)
 
 
-def find_circle_grid(centres: np.ndarray, size: tuple[int, int], asymmetric: bool
-                     ) -> np.ndarray | None:
-    """OpenCV's circle-grid finder on blob ``centres`` (M, 2) (see :func:`circle_candidates`).
+def find_circle_grids(centres: np.ndarray, size: tuple[int, int], asymmetric: bool
+                      ) -> list[np.ndarray]:
+    """OpenCV's circle-grid finders on blob ``centres`` (M, 2) (see :func:`circle_candidates`).
 
-    size: OpenCV's pattern size (columns, rows). The default finder first, then the
-    clustering one (it copes with strong perspective). Returns the (cols * rows, 2) float32
-    centres in OpenCV's labelling (not yet canonical, see ``canonical_order``), or None.
+    size: OpenCV's pattern size (columns, rows). The default finder and the clustering one
+    (it copes with strong perspective), for a symmetric grid also with the size turned round
+    (the clustering finder takes the longer side of the outline for the one with more
+    circles, which a foreshortened board can turn round; relabelled here). Returns every
+    (cols * rows, 2) float32 grid found, in OpenCV's labelling (not yet canonical, see
+    ``canonical_order``, and not checked: a finder can return a broken grid).
     """
-    if len(centres) < size[0] * size[1]:
-        return None
+    n = size[0] * size[1]
+    if len(centres) < n:
+        return []
     grid = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
     params = cv2.CirclesGridFinderParameters()
-    # the default grid finder first; the clustering one copes with strong perspective
+    sizes = [(size, None)]
+    if not asymmetric and size[0] != size[1]:
+        sizes.append(((size[1], size[0]), transpose_labels(*size)))
+    out = []
+    for sz, perm in sizes:
+        for flags in (grid, grid | cv2.CALIB_CB_CLUSTERING):
+            try:
+                ok, found = cv2.findCirclesGrid(centres.reshape(-1, 1, 2), sz, flags, None,
+                                                params)
+            except cv2.error:
+                continue
+            if ok and found is not None and len(found) == n:
+                f = found.reshape(-1, 2).astype(np.float32)
+                out.append(f if perm is None else f[perm])
+    return out
+
+
+def blob_detector(image_shape: tuple[int, int], n: int, dark: bool) -> cv2.SimpleBlobDetector:
+    """OpenCV's blob detector tuned to the image size and the number of circles ``n``:
+    blobs from 6 px to half the image's area over n, foreshortened to 1:10, of one
+    polarity (``dark``: dark blobs on light paper)."""
+    h, w = image_shape
+    p = cv2.SimpleBlobDetector_Params()
+    p.filterByColor = True
+    p.blobColor = 0 if dark else 255
+    p.filterByArea = True
+    p.minArea = 6.0
+    p.maxArea = 0.5 * h * w / n
+    p.filterByCircularity = False
+    p.filterByInertia = True
+    p.minInertiaRatio = 0.1
+    p.filterByConvexity = True
+    p.minConvexity = 0.8
+    p.minDistBetweenBlobs = 2.0
+    p.minThreshold = 10
+    p.maxThreshold = 245
+    p.thresholdStep = 10
+    return cv2.SimpleBlobDetector_create(p)
+
+
+def opencv_circle_grids(gray_u8: np.ndarray, size: tuple[int, int], asymmetric: bool,
+                        dark: bool) -> list[np.ndarray]:
+    """OpenCV's plain ``findCirclesGrid`` on an image (its own blob centres), with
+    :func:`blob_detector` of one polarity, default and clustering finders. Returns the
+    (cols * rows, 2) float32 grids found, OpenCV's labelling (not checked)."""
+    n = size[0] * size[1]
+    grid = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
+    det = blob_detector(gray_u8.shape[:2], n, dark)
+    out = []
     for flags in (grid, grid | cv2.CALIB_CB_CLUSTERING):
         try:
-            ok, found = cv2.findCirclesGrid(centres.reshape(-1, 1, 2), size, flags, None,
-                                            params)
+            ok, found = cv2.findCirclesGrid(gray_u8, size, flags, det)
         except cv2.error:
             continue
-        if ok and found is not None and len(found) == size[0] * size[1]:
-            return found.reshape(-1, 2).astype(np.float32)
-    return None
+        if ok and found is not None and len(found) == n:
+            out.append(found.reshape(-1, 2).astype(np.float32))
+    return out
+
+
+def snap_to(points: np.ndarray, centres: np.ndarray, tol_px: float) -> np.ndarray:
+    """Each of ``points`` (N, 2) replaced by the nearest of ``centres`` (M, 2) if that is
+    within ``tol_px`` and no other point takes it; (N, 2) float32."""
+    out = np.asarray(points, np.float32).copy()
+    c = np.asarray(centres, np.float32).reshape(-1, 2)
+    if len(c) == 0:
+        return out
+    d = np.linalg.norm(out[:, None, :] - c[None, :, :], axis=2)
+    j = np.argmin(d, axis=1)
+    ok = d[np.arange(len(out)), j] < tol_px
+    unique = np.bincount(j[ok], minlength=len(c))[j] == 1
+    ok &= unique
+    out[ok] = c[j[ok]]
+    return out

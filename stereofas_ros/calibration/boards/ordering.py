@@ -1,5 +1,6 @@
 """Grid point labelling shared by the grid detectors: the square lattice's symmetries, the
-canonical (upright, unmirrored) order, the homography Jacobian and the point spacing."""
+canonical (upright, unmirrored) order, the homography Jacobian and residual and the point
+spacing."""
 
 from __future__ import annotations
 
@@ -83,6 +84,30 @@ def canonical_order(obj_xy: np.ndarray, points: np.ndarray,
             if score > best_score + 1e-9:
                 best, best_score = cand.astype(np.float32), score
     return best
+
+
+def homography_residual(obj_xy: np.ndarray, points: np.ndarray) -> float:
+    """RMS distance (pixels) of the (N, 2) ``points`` from the board points ``obj_xy`` (N, 2)
+    mapped by the least-squares homography between them; inf if there is none. The
+    detectors keep, of several detections of one board, the one with the smallest."""
+    obj = np.asarray(obj_xy, np.float64).reshape(-1, 2)
+    pts = np.asarray(points, np.float64).reshape(-1, 2)
+    if len(obj) < 4:
+        return math.inf
+    H, _ = cv2.findHomography(obj, pts, 0)
+    if H is None or not np.all(np.isfinite(H)):
+        return math.inf
+    fit = cv2.perspectiveTransform(obj.reshape(-1, 1, 2), H).reshape(-1, 2)
+    return float(np.sqrt(np.mean(np.sum((fit - pts) ** 2, axis=1))))
+
+
+def transpose_labels(cols: int, rows: int) -> np.ndarray:
+    """(cols * rows,) index permutation p with ``found[p]`` labelled as the board when
+    ``found`` is a grid detected with the pattern size turned round, (rows, cols): the
+    detector's row a, point b is the board's row b, column a (a mirrored labelling, which
+    :func:`canonical_order` turns into a proper one)."""
+    i, j = np.meshgrid(np.arange(rows), np.arange(cols), indexing='ij')
+    return (j * rows + i).ravel()
 
 
 def row_pair_swap(cols: int, rows: int) -> np.ndarray:

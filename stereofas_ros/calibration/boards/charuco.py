@@ -11,7 +11,7 @@ import numpy as np
 
 from stereofas_ros.calibration.boards.antialias import Footprint, checker_coverage
 from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_float, to_gray_u8
-from stereofas_ros.calibration.boards.ordering import jacobian_at
+from stereofas_ros.calibration.boards.ordering import homography_residual, jacobian_at
 from stereofas_ros.calibration.boards.saddle import refine_saddle
 from stereofas_ros.errors import CalibrationError
 
@@ -85,11 +85,21 @@ class CharucoBoard:
         return b
 
     @functools.cached_property
-    def _detector(self):
+    def _detectors(self) -> list[tuple[cv2.aruco.CharucoDetector, int]]:
+        """(detector, upsampling) pairs tried by :meth:`detect`: OpenCV's marker detector on
+        the image and on the image upsampled 2x and 3x. A tilted board's marker cells are
+        ~1.5-2 px at 0.5 m on the paper's rig (a 15 mm 4x4 marker is 6 cells): too few for
+        the contour approximation and the bit sampling, so most markers of the far side
+        are missed and the corners between them (each needs two adjacent markers) are
+        lost. Corners next to a single marker (``minMarkers = 1``) or recovered from the
+        board's layout (``tryRefineMarkers``) are not used: on the far side of a
+        foreshortened view their saddles are within reach of the marker bits and are off
+        by 0.1-0.2 px."""
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.perspectiveRemovePixelPerCell = 8  # decodes small, foreshortened markers
-        return cv2.aruco.CharucoDetector(self.cv_board, cv2.aruco.CharucoParameters(), params)
+        return [(cv2.aruco.CharucoDetector(self.cv_board, cv2.aruco.CharucoParameters(),
+                                           params), up) for up in (1, 2, 3)]
 
     def object_points(self) -> np.ndarray:
         """((sx - 1) (sy - 1), 3) float32 chessboard corners by id, metres."""
@@ -135,21 +145,25 @@ class CharucoBoard:
         iyc = np.clip(np.floor(y * scale), 0, tex.shape[0] - 1).astype(np.intp)
         return np.where(in_marker, tex[iyc, ixc], cov)
 
-    def detect(self, image: np.ndarray) -> Detection:
-        """ArUco markers, then the interpolated and sub-pixel refined ChArUco corners."""
-        g = to_gray_u8(image)
-        h, w = g.shape
+    def _corners(self, g: np.ndarray, gray: np.ndarray,
+                 detector: cv2.aruco.CharucoDetector, up: int
+                 ) -> tuple[np.ndarray, np.ndarray, int]:
+        """(ids (K,) int32, points (K, 2) float32 refined to the saddle points, markers seen)
+        of one detector on ``g`` (uint8) upsampled ``up`` times; ``gray`` is the float image
+        the corners are refined on."""
+        img = g if up == 1 else cv2.resize(g, None, fx=up, fy=up,
+                                           interpolation=cv2.INTER_CUBIC)
+        none = (np.zeros(0, np.int32), np.zeros((0, 2), np.float32))
         try:
-            corners, ids, _, marker_ids = self._detector.detectBoard(g)
-        except cv2.error as exc:
-            return Detection.failed(f'board not found: {exc.msg.strip()}', (w, h))
+            corners, ids, _, marker_ids = detector.detectBoard(img)
+        except cv2.error:
+            return (*none, 0)
+        n_markers = 0 if marker_ids is None else len(marker_ids)
         if ids is None or corners is None or len(ids) == 0:
-            n_markers = 0 if marker_ids is None else len(marker_ids)
-            return Detection.failed(
-                f'board not found: {n_markers} markers and no ChArUco corners', (w, h)
-            )
+            return (*none, n_markers)
         ids = ids.reshape(-1).astype(np.int32)
-        pts = corners.reshape(-1, 2).astype(np.float32)
+        # pixel centres: x_up = up (x + 0.5) - 0.5
+        pts = ((corners.reshape(-1, 2).astype(np.float64) + 0.5) / up - 0.5).astype(np.float32)
         order = np.argsort(ids)
         ids, pts = ids[order], pts[order]
         # Saddle refinement. Around a ChArUco corner the pattern is centrally symmetric out
@@ -172,9 +186,46 @@ class CharucoBoard:
             sigma = float(np.clip(0.05 * self.square_m * px_per_m, 1.0, 1.5))
             # the square window's corners reach sqrt(2) radius
             radius = int(np.clip(np.floor((sym_px - 2.0 * sigma) / math.sqrt(2.0)), 1, 3))
-            refined, conv = refine_saddle(to_gray_float(image), pts, radius, sigma,
-                                          max_shift=1.0)
+            refined, conv = refine_saddle(gray, pts, radius, sigma, max_shift=1.0)
             pts, ids = refined[conv], ids[conv]
+            # a corner off the view's homography by 0.3 square is a wrong one
+            if len(ids) >= 4:
+                obj_xy = self.object_points()[ids, :2].astype(np.float64)
+                H, _ = cv2.findHomography(obj_xy, pts.astype(np.float64), 0)
+                if H is not None and np.all(np.isfinite(H)):
+                    fit = cv2.perspectiveTransform(obj_xy.reshape(-1, 1, 2), H).reshape(-1, 2)
+                    good = (np.linalg.norm(fit - pts, axis=1)
+                            < 0.3 * self.square_m * px_per_m)
+                    pts, ids = pts[good], ids[good]
+        return ids, pts, n_markers
+
+    def detect(self, image: np.ndarray) -> Detection:
+        """ArUco markers, then the interpolated and sub-pixel refined ChArUco corners.
+
+        Every detector of ``_detectors`` is tried (the image and its 2x and 3x
+        upsamplings); the corners are refined to the saddle points, and of
+        the answers the one with the most corners is kept, of equal counts the one whose
+        corners fit a homography best."""
+        g = to_gray_u8(image)
+        h, w = g.shape
+        gray = to_gray_float(image)
+        best: tuple[int, float] | None = None
+        ids = np.zeros(0, np.int32)
+        pts = np.zeros((0, 2), np.float32)
+        n_markers = 0
+        for detector, up in self._detectors:
+            i, p, m = self._corners(g, gray, detector, up)
+            n_markers = max(n_markers, m)
+            if len(i) == 0:
+                continue
+            res = homography_residual(self.object_points()[i, :2], p)
+            key = (-len(i), res if math.isfinite(res) else math.inf)
+            if best is None or key < best:
+                best, ids, pts = key, i, p
+        if best is None:
+            return Detection.failed(
+                f'board not found: {n_markers} markers and no ChArUco corners', (w, h)
+            )
         if len(ids) < self.min_corners:
             return Detection.failed(
                 f'partial: {len(ids)} ChArUco corners, expected at least {self.min_corners}',

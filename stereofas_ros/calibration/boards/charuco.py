@@ -202,10 +202,10 @@ class CharucoBoard:
     def detect(self, image: np.ndarray) -> Detection:
         """ArUco markers, then the interpolated and sub-pixel refined ChArUco corners.
 
-        Every detector of ``_detectors`` is tried (the image and its 2x and 3x
-        upsamplings); the corners are refined to the saddle points, and of
-        the answers the one with the most corners is kept, of equal counts the one whose
-        corners fit a homography best."""
+        The detectors of ``_detectors`` are tried (the image and its 2x and 3x
+        upsamplings) until one decodes every marker; the corners are refined to the saddle
+        points, and of the answers the one with the most corners is kept, of equal counts
+        the one whose corners fit a homography best."""
         g = to_gray_u8(image)
         h, w = g.shape
         gray = to_gray_float(image)
@@ -213,7 +213,10 @@ class CharucoBoard:
         ids = np.zeros(0, np.int32)
         pts = np.zeros((0, 2), np.float32)
         n_markers = 0
+        total = len(self.cv_board.getIds())
         for detector, up in self._detectors:
+            if n_markers == total:
+                break  # every marker decoded: upsampling finds no more
             i, p, m = self._corners(g, gray, detector, up)
             n_markers = max(n_markers, m)
             if len(i) == 0:

@@ -180,12 +180,6 @@ class CircleGridBoard:
     def _lattice(self) -> np.ndarray:
         return grid_lattice(self.object_points()[:, :2], self.spacing_m, self.asymmetric)
 
-    def _grids(self, centres: np.ndarray) -> list[np.ndarray]:
-        """Grids of the blob ``centres`` in some labelling: OpenCV's finders (see
-        :func:`find_circle_grids`) and the lattice finder (:func:`lattice_grids`)."""
-        return (find_circle_grids(centres, self.pattern_size, self.asymmetric)
-                + lattice_grids(centres, self._lattice))
-
     def detect(self, image: np.ndarray) -> Detection:
         """Find the grid, dark circles on light paper or light on dark (tried in that order).
 
@@ -226,8 +220,15 @@ class CircleGridBoard:
             for win in wins:
                 centres = circle_candidates(polarity, win, min_area, max_area)
                 blobs.setdefault(dark_ink, centres)
-                for grid in self._grids(centres):
+                grids = find_circle_grids(centres, self.pattern_size, self.asymmetric)
+                before = len(found)
+                for grid in grids:
                     add(grid, dark_ink)
+                if len(found) == before:
+                    # the same centres give the same points: the lattice finder only when
+                    # OpenCV's finders give no grid that fits the board
+                    for grid in lattice_grids(centres, self._lattice):
+                        add(grid, dark_ink)
             if any(not holes for _, holes, _ in found):
                 break  # the ink is of this polarity
         if not any(not holes for _, holes, _ in found):

@@ -263,3 +263,40 @@ def test_upright_labelling_for_symmetric_grids():
     # ... and its labelling is a proper (unmirrored) view
     H, _ = cv2.findHomography(DISCS.object_points()[:, :2], det.points)
     assert np.linalg.det(H[:2, :2]) > 0
+
+
+def test_lattice_finder_labels_a_sheared_grid():
+    """A view where a cell's short diagonal is shorter than its side (OpenCV's finders
+    label it wrongly) is labelled by the lattice finder; extra blobs do not disturb it."""
+    from stereofas_ros.calibration.boards.lattice import grid_lattice, lattice_grids
+    from stereofas_ros.calibration.boards.ordering import canonical_order
+
+    obj = DISCS.object_points()[:, :2].astype(np.float64)
+    H = np.array([[500.0, 350.0, 100.0], [250.0, 700.0, 80.0], [0.8, 0.3, 1.0]])
+    pts = cv2.perspectiveTransform(obj.reshape(-1, 1, 2), H).reshape(-1, 2)
+    row, col = pts[1] - pts[0], pts[9] - pts[0]
+    assert np.linalg.norm(col - row) < np.linalg.norm(col)  # the short diagonal
+    rng = np.random.default_rng(0)
+    extra = rng.uniform(pts.min(axis=0) - 60, pts.min(axis=0) - 20, (5, 2))
+    centres = np.concatenate([rng.permutation(pts), extra]).astype(np.float32)
+    grids = lattice_grids(centres, grid_lattice(obj, DISCS.spacing_m, False))
+    labelled = [canonical_order(obj, g, DISCS._symmetries) for g in grids]
+    labelled = [p for p in labelled if p is not None]
+    assert len(labelled) == 1
+    np.testing.assert_allclose(labelled[0], pts, atol=1e-3)
+
+
+@pytest.mark.parametrize(('board', 'distance'), [(RING, 0.4), (RING, 0.55), (ACIRCLES, 0.4),
+                                                 (ACIRCLES, 0.55), (CHARUCO, 0.5)],
+                         ids=['ring-0.4', 'ring-0.55', 'acircles-0.4', 'acircles-0.55',
+                              'charuco-0.5'])
+def test_found_over_distances_on_the_anisotropic_ir(board, distance):
+    """The IR camera's pixels are 5 % taller than wide: found nearer and farther too (the
+    ChArUco board's 15 mm markers are ~1.5 px a cell beyond 0.5 m: see
+    bench/bench_detect.py for the rates)."""
+    errs, counts = _errors(board, RIG.ir, _degrade_ir, n=4, seed=11, distance=distance)
+    if board is CHARUCO:
+        assert min(counts) >= CHARUCO.min_corners and errs.max() < 0.1, (counts, errs)
+    else:
+        assert counts == [board.cols * board.rows] * len(counts)
+        assert errs.max() < 0.2, errs

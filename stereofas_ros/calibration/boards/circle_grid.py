@@ -188,10 +188,11 @@ class CircleGridBoard:
         uneven lighting of IR images by a local normalisation, then corrected for the
         perspective bias of a tilted circle's centroid (``correct_bias``).
 
-        The blobs of each polarity and normalisation window go to OpenCV's grid finders
-        and to the lattice finder; OpenCV's plain ``findCirclesGrid`` on the image (its blob
-        detector, both polarities) is the fallback when none finds the grid. Of the grids
-        found (labelled canonically), the one whose centres fit a homography best is kept.
+        The blobs of each polarity and normalisation window (until one gives the grid) go
+        to OpenCV's grid finders and, if none fits, to the lattice finder; OpenCV's plain
+        ``findCirclesGrid`` on the image (its blob detector, both polarities) is the
+        fallback when none finds the grid. Of the grids found (labelled canonically), the
+        one whose centres fit a homography best is kept.
         """
         g = to_gray_float(image)
         h, w = g.shape
@@ -229,6 +230,8 @@ class CircleGridBoard:
                     # OpenCV's finders give no grid that fits the board
                     for grid in lattice_grids(centres, self._lattice):
                         add(grid, dark_ink)
+                if any(not holes for _, holes, _ in found):
+                    break  # a wider window's centres are no better (and cost ~30 ms)
             if any(not holes for _, holes, _ in found):
                 break  # the ink is of this polarity
         if not any(not holes for _, holes, _ in found):

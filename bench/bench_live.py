@@ -27,6 +27,8 @@ import time
 from pathlib import Path
 from types import SimpleNamespace
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from stereofas_ros.bag import read_bag_summary  # noqa: E402
@@ -58,12 +60,15 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
     try:
         procs = start_graph(opts, env, logs, node, extra={
             'fps': float(args.fps), 'ir.width': iw, 'ir.height': ih, 'rgb.width': rw,
-            'rgb.height': rh})
+            'rgb.height': rh, **{k: yaml.safe_load(v) for k, v in
+                                 (p.split('=', 1) for p in args.param)}})
         probe = LatencyProbe(node, PROBED)
         spin_for(node, args.warm_up)
-        ok, msg = trigger(node, '/camera/recorder/start', timeout=30.0)
-        assert ok, msg
-        folder = Path(msg.rsplit(' ', 1)[-1])
+        folder = None
+        if not args.no_record:
+            ok, msg = trigger(node, '/camera/recorder/start', timeout=30.0)
+            assert ok, msg
+            folder = Path(msg.rsplit(' ', 1)[-1])
         cpu = CpuMeter({p.name: p.proc.pid for p in procs})
         cpu.start()
         probe.start()
@@ -76,27 +81,34 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
                             **{p.name: rss_fds(p.proc.pid) for p in procs}})
         latency = probe.stop()
         cores = cpu.stop()
-        ok, msg = trigger(node, '/camera/recorder/stop', timeout=60.0)
-        assert ok, msg
+        if folder is not None:
+            ok, msg = trigger(node, '/camera/recorder/stop', timeout=60.0)
+            assert ok, msg
     finally:
         for p in reversed(procs):
             p.stop()
         node.destroy_node()
         rclpy.shutdown()
-    summary = read_bag_summary(folder / 'bag')
-    _, extra = read_session_yaml(folder)
-    streams = {}
-    for topic, rec in extra['topics'].items():
-        n, first, last = rec['count'], rec.get('first_ns'), rec.get('last_ns')
-        rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first else 0.0
-        streams[topic] = {'count': n, 'fps': round(rate, 2), 'dropped': rec.get('dropped', 0)}
+    streams = {t: {'count': f.count, 'fps': round(f.rate_hz, 2), 'dropped': 0}
+               for t, f in latency.items()}  # without a recording: what the viewer got
+    messages = 0
+    if folder is not None:
+        messages = read_bag_summary(folder / 'bag')['message_count']
+        _, extra = read_session_yaml(folder)
+        streams = {}
+        for topic, rec in extra['topics'].items():
+            n, first, last = rec['count'], rec.get('first_ns'), rec.get('last_ns')
+            rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first \
+                else 0.0
+            streams[topic] = {'count': n, 'fps': round(rate, 2),
+                              'dropped': rec.get('dropped', 0)}
     result = {'graph': graph, 'seconds': seconds, 'streams': streams,
               'latency_ms': {t: {k: round(v, 1) for k, v in f.latency_ms.items()}
                              for t, f in latency.items()},
               'viewer_fps': {t: round(f.rate_hz, 2) for t, f in latency.items()},
               'cores': {n: round(c, 3) for n, c in cores.items()},
               'cores_total': round(sum(cores.values()), 3),
-              'bag_messages': summary['message_count']}
+              'bag_messages': messages}
     if args.soak and len(samples) > 7:
         first = samples[6]  # after the first minute
         last = samples[-1]
@@ -125,6 +137,10 @@ def main() -> int:
     ap.add_argument('--fps', type=float, default=30.0)
     ap.add_argument('--loop-frames', type=int, default=60)
     ap.add_argument('--soak', type=float, default=0.0, help='seconds; RSS / fd sampling')
+    ap.add_argument('--no-record', action='store_true',
+                    help='no session (a soak: 10 min of this graph records ~70 GB)')
+    ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                    help='another node parameter (YAML value), e.g. threads=2')
     ap.add_argument('--out', type=Path,
                     default=Path(__file__).resolve().parent / 'results' / 'live.json')
     args = ap.parse_args()

@@ -16,17 +16,16 @@ here. An argument left empty keeps the YAMLs' value. With record:=false the reco
 
 import os
 
-import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
 from launch.actions import (
     DeclareLaunchArgument,
-    EmitEvent,
     OpaqueFunction,
     SetEnvironmentVariable,
 )
-from launch.events import Shutdown
 from launch.launch_description import LaunchDescription
 from launch_ros.actions import Node
+
+from stereofas_ros.ros.launch_args import flag, number, required, yaml_params
 
 PACKAGE = 'stereofas_ros'
 NODES = ('camera_driver', 'speckle_depth', 'd2c_aligner', 'session_recorder')
@@ -61,36 +60,6 @@ ARGUMENTS = (  # name, default, description
 )
 
 
-def _flag(name, text):
-    value = text.strip().lower()
-    if value not in ('true', 'false', '1', '0'):
-        raise ValueError(f'{name}: expected true or false, got {text!r}')
-    return value in ('true', '1')
-
-
-def _number(name, text):
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f'{name}: expected a number, got {text!r}') from None
-
-
-def _yaml_params(paths):
-    """The /** parameters of these YAML files, later files winning."""
-    merged = {}
-    for path in paths:
-        with open(path, encoding='utf-8') as f:
-            data = yaml.safe_load(f) or {}
-        merged.update((data.get('/**') or {}).get('ros__parameters') or {})
-    return merged
-
-
-def _required(name):
-    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
-    recorder closes its session): a graph without it records nothing useful."""
-    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
-
-
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -100,17 +69,17 @@ def _nodes(context):
         extra = [os.path.abspath(os.path.expanduser(arg['params_file']))]
         if not os.path.isfile(extra[0]):
             raise ValueError(f'params_file: expected a YAML file, got {arg["params_file"]!r}')
-    yaml_values = _yaml_params(list(files.values()) + extra)
-    driver, recorder = {}, {'autostart': _flag('record', arg['record'])}
+    yaml_values = yaml_params(list(files.values()) + extra)
+    driver, recorder = {}, {'autostart': flag('record', arg['record'])}
     for name, key in (('source', 'source'), ('material', 'synthetic.material'),
                       ('rgb_device', 'opencv.rgb_device'), ('ir_device', 'opencv.ir_device')):
         if arg[name]:
             driver[key] = arg[name]
     if arg['fps']:
-        driver['fps'] = _number('fps', arg['fps'])
+        driver['fps'] = number('fps', arg['fps'])
     synthetic = driver.get('source', yaml_values.get('source', 'synthetic')) == 'synthetic'
     if arg['distance']:
-        driver['synthetic.distance_m'] = recorder['distance_m'] = _number('distance',
+        driver['synthetic.distance_m'] = recorder['distance_m'] = number('distance',
                                                                           arg['distance'])
     elif synthetic:
         recorder['distance_m'] = float(yaml_values.get('synthetic.distance_m', 0.5))
@@ -125,17 +94,17 @@ def _nodes(context):
     if arg['output_dir']:
         recorder['output_dir'] = os.path.abspath(os.path.expanduser(arg['output_dir']))
     common = {'package': PACKAGE, 'namespace': arg['namespace'], 'output': 'screen'}
-    if _flag('composed', arg['composed']):
+    if flag('composed', arg['composed']):
         exe = os.path.join(get_package_prefix(PACKAGE), 'lib', PACKAGE, 'acquisition')
         if not os.path.exists(exe):
             raise ValueError(f'composed:=true: expected the acquisition executable at {exe},'
                              ' got none (use composed:=false for the separate nodes)')
         return [Node(executable='acquisition', name='acquisition',
-                     on_exit=_required('acquisition'),
+                     on_exit=required('acquisition'),
                      parameters=[*files.values(), *extra, {**driver, **recorder}], **common)]
     overrides = {'camera_driver': driver, 'session_recorder': recorder}
     return [Node(executable=n, name=n, parameters=[files[n], *extra, overrides.get(n, {})],
-                 on_exit=_required(n), **common) for n in NODES]
+                 on_exit=required(n), **common) for n in NODES]
 
 
 def generate_launch_description():

@@ -17,13 +17,13 @@ import os
 from ament_index_python.packages import get_package_share_directory
 from launch.actions import (
     DeclareLaunchArgument,
-    EmitEvent,
     OpaqueFunction,
     SetEnvironmentVariable,
 )
-from launch.events import Shutdown
 from launch.launch_description import LaunchDescription
 from launch_ros.actions import Node
+
+from stereofas_ros.ros.launch_args import number, required
 
 PACKAGE = 'stereofas_ros'
 ARGUMENTS = (  # name, default, description
@@ -47,20 +47,6 @@ ARGUMENTS = (  # name, default, description
 )
 
 
-def _number(name, text, kind=float):
-    try:
-        return kind(text)
-    except ValueError:
-        raise ValueError(f'{name}: expected {"an integer" if kind is int else "a number"},'
-                         f' got {text!r}') from None
-
-
-def _required(name):
-    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
-    recorder closes its session): a graph without it records nothing useful."""
-    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
-
-
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -76,23 +62,23 @@ def _nodes(context):
         if arg[name]:
             driver[key] = arg[name]
     if arg['fps']:
-        driver['fps'] = _number('fps', arg['fps'])
+        driver['fps'] = number('fps', arg['fps'])
     if arg['board']:
         driver['synthetic.board'] = service['board'] = arg['board']
     for name, kind in (('board_cols', int), ('board_rows', int), ('board_spacing_m', float)):
         if arg[name]:
-            driver[f'synthetic.{name}'] = service[name] = _number(name, arg[name], kind)
+            driver[f'synthetic.{name}'] = service[name] = number(name, arg[name], kind)
     if arg['min_views']:
-        service['min_views'] = _number('min_views', arg['min_views'], int)
+        service['min_views'] = number('min_views', arg['min_views'], int)
     if arg['output_dir']:
         service['output_dir'] = os.path.abspath(os.path.expanduser(arg['output_dir']))
     common = {'package': PACKAGE, 'namespace': arg['namespace'], 'output': 'screen'}
     return [
-        Node(executable='camera_driver', name='camera_driver', on_exit=_required('camera_driver'),
+        Node(executable='camera_driver', name='camera_driver', on_exit=required('camera_driver'),
              **common,
              parameters=[os.path.join(config, 'camera_driver.yaml'), *extra, driver]),
         Node(executable='calibration_service', name='calibration_service',
-             on_exit=_required('calibration_service'), **common,
+             on_exit=required('calibration_service'), **common,
              parameters=[os.path.join(config, 'calibration_service.yaml'), *extra, service]),
     ]
 

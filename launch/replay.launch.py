@@ -30,6 +30,8 @@ from launch.events import Shutdown
 from launch.launch_description import LaunchDescription
 from launch_ros.actions import Node
 
+from stereofas_ros.ros.launch_args import flag, number, required
+
 PACKAGE = 'stereofas_ros'
 PLAYED = ['rgb/*', 'ir/*', 'speckle/*', 'extrinsics/*']  # the inputs of depth and D2C
 METADATA = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'operator', 'notes')
@@ -55,20 +57,6 @@ ARGUMENTS = (  # name, default, description
 )
 
 
-def _flag(name, text):
-    value = text.strip().lower()
-    if value not in ('true', 'false', '1', '0'):
-        raise ValueError(f'{name}: expected true or false, got {text!r}')
-    return value in ('true', '1')
-
-
-def _number(name, text):
-    try:
-        return float(text)
-    except ValueError:
-        raise ValueError(f'{name}: expected a number, got {text!r}') from None
-
-
 def _source_metadata(bag):
     """The metadata of the session the bag belongs to (``<session>/bag``), or {}."""
     from stereofas_ros.contract import SESSION_YAML
@@ -87,12 +75,6 @@ def _source_metadata(bag):
     return {k: values[k] for k in (*METADATA, 'distance_m') if values.get(k) is not None}
 
 
-def _required(name):
-    """A node whose exit ends the launch (the others are stopped with SIGINT, so the
-    recorder closes its session): a graph without it records nothing useful."""
-    return [EmitEvent(event=Shutdown(reason=f'{name} has exited'))]
-
-
 def _nodes(context):
     arg = {name: context.launch_configurations.get(name, '').strip() for name, _, _ in ARGUMENTS}
     config = os.path.join(get_package_share_directory(PACKAGE), 'config')
@@ -105,26 +87,26 @@ def _nodes(context):
         extra = [os.path.abspath(os.path.expanduser(arg['params_file']))]
         if not os.path.isfile(extra[0]):
             raise ValueError(f'params_file: expected a YAML file, got {arg["params_file"]!r}')
-    loop = _flag('loop', arg['loop'])
-    replay = {'bag': bag, 'loop': loop, 'topics': PLAYED, 'delay': _number('delay', arg['delay'])}
+    loop = flag('loop', arg['loop'])
+    replay = {'bag': bag, 'loop': loop, 'topics': PLAYED, 'delay': number('delay', arg['delay'])}
     if arg['rate']:
-        replay['rate'] = _number('rate', arg['rate'])
+        replay['rate'] = number('rate', arg['rate'])
     common = {'package': PACKAGE, 'namespace': arg['namespace'], 'output': 'screen'}
     # at the end of the bag: the handler below; looping, it ends only on an error
     player = Node(executable='bag_replay', name='bag_replay', **common,
-                  on_exit=_required('bag_replay') if loop else None,
+                  on_exit=required('bag_replay') if loop else None,
                   parameters=[os.path.join(config, 'bag_replay.yaml'), *extra, replay])
     actions = [player] + [
         Node(executable=n, name=n, parameters=[os.path.join(config, f'{n}.yaml'), *extra],
-             on_exit=_required(n), **common) for n in ('speckle_depth', 'd2c_aligner')]
-    if _flag('record', arg['record']):
+             on_exit=required(n), **common) for n in ('speckle_depth', 'd2c_aligner')]
+    if flag('record', arg['record']):
         recorder = {'autostart': True, **_source_metadata(bag)}
         recorder.update({k: arg[k] for k in METADATA if arg[k]})
         recorder['notes'] = f"{recorder.get('notes', '')}\nreprocessed from {bag}".strip()
         if arg['output_dir']:
             recorder['output_dir'] = os.path.abspath(os.path.expanduser(arg['output_dir']))
         actions.append(Node(executable='session_recorder', name='session_recorder',
-                            on_exit=_required('session_recorder'), **common,
+                            on_exit=required('session_recorder'), **common,
                             parameters=[os.path.join(config, 'session_recorder.yaml'), *extra,
                                         recorder]))
     if not loop:

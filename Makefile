@@ -26,7 +26,7 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check stereofas_ros test bench
+	$(VENV)/bin/ruff check stereofas_ros test bench launch
 	$(VENV)/bin/lint-imports --no-cache
 	$(VENV)/bin/mypy
 

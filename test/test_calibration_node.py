@@ -73,14 +73,18 @@ def test_capture_calibrate_push(rig_nodes, tmp_path):
         assert abs(g.fx / t.fx - 1) < 0.005 and abs(g.fy / t.fy - 1) < 0.005, (name, g)
         assert abs(g.cx - t.cx) < 1.0 and abs(g.cy - t.cy) < 1.0, (name, g)
         # Distortion close: the two models map the whole image alike. Which 15 poses of the
-        # driver's 40 get captured depends on timing; over every start frame the worst case
-        # is 0.54 px (median 0.32; at the image corners, beyond the board points).
-        # test_calibrate.py holds fixed view sets to 0.5 px.
+        # driver's 40 get captured depends on timing. On the paper's rig (IR fy/fx = 1.05, no
+        # IR distortion, fitted with five coefficients) 15 consecutive poses from every start
+        # frame give an IR worst case of 0.80 px (median 0.53; RGB 0.31, median 0.16), at
+        # the image corners beyond the board points, where the fitted k3 extrapolates; a
+        # capture that skips a pose can do slightly worse (0.83 seen). The nominal rig gave
+        # 0.54 (median 0.32) against the 0.75 bound of before. test_calibrate.py holds fixed
+        # view sets to 0.5 px; choosing the model the views support is issue 12.
         h, w = model.height, model.width
         u, v = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
         px = np.stack([u, v], -1)
         diff = np.linalg.norm(got.project(model.unproject(px, 1.0)) - px, axis=-1)
-        assert diff.max() < 0.75, (name, diff.max())
+        assert diff.max() < 1.0, (name, diff.max())
         # The driver has the new values and publishes them.
         assert driver.models[name].intrinsics == g
     ext = load_extrinsics(tmp_path / 'calib' / 'extrinsics.yaml')

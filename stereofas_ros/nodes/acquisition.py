@@ -55,13 +55,17 @@ from stereofas_ros.pipeline import (
     reference_for_size,
 )
 from stereofas_ros.ros.conversions import (
-    extrinsics_from_transform,
     point_cloud_to_msg,
-    stamp_to_ns,
     transform_from_extrinsics,
 )
+from stereofas_ros.ros.newest_extrinsics import NewestExtrinsics
 from stereofas_ros.ros.params import Param, check_update
-from stereofas_ros.ros.recording import METADATA, RECORDING_SPECS, open_session
+from stereofas_ros.ros.recording import (
+    METADATA,
+    RECORDING_SPECS,
+    open_session,
+    session_summary,
+)
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 from stereofas_ros.session import SessionWriter
@@ -144,7 +148,7 @@ class Acquisition(CameraDriver):
         self.extrinsics: Extrinsics = replace(self.rig.T_rgb_from_ir,
                                               parent=self.p['rgb.frame_id'],
                                               child=self.p['ir.frame_id'])
-        self._extrinsics_stamp = -1
+        self._newest = NewestExtrinsics(self.extrinsics)
         self.create_subscription(TransformStamped, EXTRINSICS_TOPIC, self._on_extrinsics,
                                  latched)
         self.projector: Projector | None = None
@@ -291,15 +295,10 @@ class Acquisition(CameraDriver):
         return resp
 
     def _on_extrinsics(self, msg: TransformStamped) -> None:
-        stamp = stamp_to_ns(msg.header.stamp)
-        if stamp < self._extrinsics_stamp:
-            return  # the newest calibration wins, as in d2c_aligner
-        try:
-            self.extrinsics = extrinsics_from_transform(msg)
-            self._extrinsics_stamp = stamp
-        except StereofasError as exc:
-            self.get_logger().error(f'extrinsics/ir_to_rgb refused: {exc}',
-                                    throttle_duration_sec=5.0)
+        refused = self._newest.offer(msg)
+        if refused:
+            self.get_logger().error(refused, throttle_duration_sec=5.0)
+        self.extrinsics = self._newest.value or self.extrinsics
 
     def _on_set_own_parameters(self, params: list[Any]) -> Any:
         result = check_update(OWN_BY_NAME, params)
@@ -346,7 +345,7 @@ class Acquisition(CameraDriver):
             return False, f'cannot start a session: {exc}'
         rec = _Recording(writer, bag, self.stage_drops())
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
-                                                          stamp=max(self._extrinsics_stamp, 0)))
+                                                          stamp=max(self._newest.stamp, 0)))
         rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
         self.recording = rec
         return True, f'recording into {writer.folder}'
@@ -367,10 +366,7 @@ class Acquisition(CameraDriver):
             rec.writer.finish(topics)
         except (StereofasError, OSError) as exc:
             return False, f'session {rec.folder} stopped with an error: {exc}'
-        total = sum(v['count'] for v in topics.values())
-        lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
-                 for t, v in sorted(topics.items())]
-        return True, f'recorded {total} messages into {rec.folder}\n' + '\n'.join(lines)
+        return True, session_summary(rec.folder, topics)
 
     def stage_drops(self) -> dict[str, int]:
         """Frames dropped so far before each output group: a frame dropped at the depth

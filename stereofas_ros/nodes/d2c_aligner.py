@@ -28,13 +28,13 @@ from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline import AlignParams, AlignStage, image_array, make_synchronizer, rgb8
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
-    extrinsics_from_transform,
     model_from_camera_info,
     numpy_to_image,
     point_cloud_to_msg,
     stamp_to_ns,
 )
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
+from stereofas_ros.ros.newest_extrinsics import NewestExtrinsics
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
@@ -69,7 +69,7 @@ class D2CAligner(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.sync = make_synchronizer(STREAMS, self.p['sync.queue_size'], self.p['sync.slop'])
         self.extrinsics: Extrinsics | None = None
-        self._extrinsics_stamp = -1
+        self._newest = NewestExtrinsics()
         self.stage = AlignStage(self.params())
         self.published = 0
         self.rejected = 0
@@ -105,16 +105,10 @@ class D2CAligner(Node):
     def _on_extrinsics(self, msg: TransformStamped) -> None:
         if self.p['extrinsics.file'] and self.extrinsics is not None:
             return
-        # Several latched publishers (the driver's rig, a new calibration): the newest wins.
-        stamp = stamp_to_ns(msg.header.stamp)
-        if stamp < self._extrinsics_stamp:
-            return
-        try:
-            self.extrinsics = extrinsics_from_transform(msg)
-            self._extrinsics_stamp = stamp
-        except StereofasError as exc:
-            self.get_logger().error(f'extrinsics/ir_to_rgb refused: {exc}',
-                                    throttle_duration_sec=5.0)
+        refused = self._newest.offer(msg)
+        if refused:
+            self.get_logger().error(refused, throttle_duration_sec=5.0)
+        self.extrinsics = self._newest.value or self.extrinsics
 
     def _on_message(self, stream: str, msg: Image | CameraInfo) -> None:
         if stream == 'rgb':

@@ -36,6 +36,7 @@ from stereofas_ros.ros.recording import (
     RIG_DIR_SPEC,
     open_session,
     session_metadata,
+    session_summary,
 )
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.session import SessionMetadata, SessionWriter
@@ -133,11 +134,7 @@ class SessionRecorder(Node):
             s.writer.finish(topics)
         except (StereofasError, OSError) as exc:
             return False, f'session {s.folder} stopped with an error: {exc}'
-        lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
-                 for t, v in sorted(topics.items())]
-        total = sum(v['count'] for v in topics.values())
-        self.last_summary = f'recorded {total} messages into {s.folder}\n' + (
-            '\n'.join(lines))
+        self.last_summary = session_summary(s.folder, topics)
         return True, self.last_summary
 
     def _record_pipeline(self, writer: SessionWriter) -> bool:

@@ -69,6 +69,14 @@ def calibration_files(p: Mapping[str, Any]) -> list[Path]:
     return files + [Path(f).expanduser() for f in p['calibration.files'] if f]
 
 
+def session_summary(folder: Path, topics: Mapping[str, Mapping[str, Any]]) -> str:
+    """What recorder/stop answers: the total, then per topic its count and drops."""
+    lines = [f'{t}: {v["count"]} messages, {v["dropped"]} dropped'
+             for t, v in sorted(topics.items())]
+    total = sum(v['count'] for v in topics.values())
+    return f'recorded {total} messages into {folder}\n' + '\n'.join(lines)
+
+
 def open_session(p: Mapping[str, Any],
                  pipeline: Callable[[SessionWriter], Any] | None = None
                  ) -> tuple[SessionWriter, BagWriter]:

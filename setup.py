@@ -17,6 +17,7 @@ NODES = [
     'session_recorder',
     'bag_replay',
     'acquisition',
+    'console',
 ]
 # Only the nodes that exist get entry points; later issues add the others.
 AVAILABLE = [n for n in NODES if glob(f'{PACKAGE}/nodes/{n}.py')]
@@ -25,7 +26,7 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(exclude=['test', 'test.*']),
-    package_data={PACKAGE: ['data/patterns/*/*']},
+    package_data={PACKAGE: ['data/patterns/*/*', 'console/static/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),
@@ -36,7 +37,9 @@ setup(
     ],
     # rosbags: bag/mcapchunks.py patches the 0.11 writer's internals (others: plain writer).
     install_requires=['numpy', 'opencv-python-headless', 'PyYAML', 'rosbags>=0.11,<0.12',
-                      'mcap>=1.6,<2'],
+                      'mcap>=1.6,<2',
+                      # the operator console's web server (stereofas_ros/console/app.py)
+                      'aiohttp>=3.9,<4'],
     extras_require={
         # What the test suite imports or runs; with 'pytest' here `colcon test` runs pytest
         # (without it colcon falls back to unittest and finds 0 tests). package.xml has the

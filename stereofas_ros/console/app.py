@@ -1,0 +1,321 @@
+"""The console's HTTP side (aiohttp): the page and its static files, the live views over a
+WebSocket, and the session actions as JSON.
+
+Routes (all under the token when one is set: ``?token=`` once, then a cookie):
+``GET /`` the page; ``GET /api/state`` recorder, recording, countdown, last result, status
+rows, hints, protocol walk; ``POST /api/validate`` and ``POST /api/start`` with
+``{"form": {...}, "step": N | null, "duration_s": S | null}``; ``POST /api/stop``;
+``GET /api/sessions``; ``GET /api/sessions/{name}/preview.png``; ``GET /api/frame/{view}.jpg``;
+``GET /ws`` the views (binary: one byte view index, then the JPEG) and the state (text,
+JSON) pushed twice a second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+import json
+import time
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from aiohttp import WSMsgType, web
+
+from stereofas_ros.console.backend import ConsoleBackend
+from stereofas_ros.console.form import check_form, form_schema
+from stereofas_ros.console.live import LiveViews
+from stereofas_ros.console.previews import PreviewCache
+from stereofas_ros.console.protocol import Protocol
+from stereofas_ros.console.sessions import (
+    finished_metadata,
+    list_sessions,
+    session_folder_in,
+    session_record,
+)
+from stereofas_ros.console.status import status_rows
+from stereofas_ros.console.views import VIEWS
+from stereofas_ros.errors import StereofasError
+
+STATE_PERIOD_S = 0.5
+VIEW_NAMES = tuple(VIEWS)
+COOKIE = 'stereofas_console'
+
+
+@dataclass
+class Recording:
+    folder: Path
+    started: float  # monotonic
+    duration_s: float | None
+    step: int | None
+
+
+class Console:
+    """The page's state: the recording under way, the last result, the protocol."""
+
+    def __init__(self, backend: ConsoleBackend, protocol: Protocol | None = None,
+                 fps: float = 5.0, preview_dir: Path | None = None) -> None:
+        self.backend = backend
+        self.protocol = protocol
+        self.live = LiveViews(backend.latest_images, fps)
+        self.previews = PreviewCache(preview_dir)
+        self.recording: Recording | None = None
+        self.last: dict[str, Any] | None = None
+        self.subject_id = ''
+        self._timer: asyncio.Task[Any] | None = None
+        self._lock = asyncio.Lock()
+
+    # -- actions ---------------------------------------------------------------------------
+
+    async def start(self, body: dict[str, Any]) -> tuple[int, dict[str, Any]]:
+        form = body.get('form') or {}
+        step, duration = body.get('step'), body.get('duration_s')
+        if not isinstance(form, dict):
+            return 400, {'error': 'expected form as a mapping'}
+        self.subject_id = str(form.get('subject_id', ''))
+        if step is not None:
+            if self.protocol is None:
+                return 400, {'error': 'no protocol loaded (--protocol FILE)'}
+            try:
+                md = self.protocol.step_metadata(int(step), form)
+            except (StereofasError, ValueError) as exc:
+                return 400, {'error': str(exc)}
+            duration = self.protocol.steps[int(step)].duration_s
+        else:
+            result = check_form(form)
+            if result.metadata is None:
+                return 400, {'error': 'the form has errors', 'errors': result.errors}
+            md = result.metadata
+        if duration is not None and (not isinstance(duration, (int, float))
+                                     or isinstance(duration, bool) or duration <= 0):
+            return 400, {'error': f'expected duration_s > 0 or none, got {duration!r}'}
+        async with self._lock:
+            if self.recording is not None:
+                return 409, {'error': f'already recording into {self.recording.folder}'}
+            ok, msg = await asyncio.to_thread(self.backend.start_session, md)
+            if not ok:
+                return 409, {'error': msg}
+            folder = Path(msg.rsplit(' ', 1)[-1])
+            self.recording = Recording(folder, time.monotonic(),
+                                       None if duration is None else float(duration),
+                                       None if step is None else int(step))
+            self.last = None
+            if duration is not None:
+                self._timer = asyncio.create_task(self._stop_after(float(duration)))
+        return 200, {'message': msg, 'folder': str(folder)}
+
+    async def _stop_after(self, seconds: float) -> None:
+        await asyncio.sleep(seconds)
+        await self.stop(from_timer=True)
+
+    async def stop(self, from_timer: bool = False) -> tuple[int, dict[str, Any]]:
+        async with self._lock:
+            if self._timer is not None and not from_timer:
+                self._timer.cancel()
+            self._timer = None
+            rec = self.recording
+            ok, msg = await asyncio.to_thread(self.backend.stop_session)
+            if rec is None and not ok:
+                return 409, {'error': msg}
+            self.recording = None
+            folder = rec.folder if rec is not None else Path(msg.split('\n')[0].rsplit(' ', 1)[-1])
+            result: dict[str, Any] = {'ok': ok, 'message': msg, 'name': folder.name}
+            try:
+                result.update(session_record(folder))
+            except StereofasError as exc:
+                result['error'] = str(exc)
+            result['preview'] = f'/api/sessions/{folder.name}/preview.png'
+            self.last = result
+        return 200, result
+
+    # -- what the page shows ---------------------------------------------------------------
+
+    def output_dir(self) -> str | None:
+        return self.backend.output_dir()
+
+    def protocol_walk(self, subject_id: str) -> dict[str, Any] | None:
+        if self.protocol is None:
+            return None
+        out = self.output_dir()
+        done = self.protocol.done(subject_id, finished_metadata(
+            list_sessions(out, day='') if out else []))
+        return {'name': self.protocol.name, 'required': list(self.protocol.required),
+                'subject_id': subject_id,
+                'steps': [{**s.to_dict(), 'done': d}
+                          for s, d in zip(self.protocol.steps, done, strict=True)]}
+
+    def state(self, subject_id: str | None = None) -> dict[str, Any]:
+        rec = self.recording
+        recording = None
+        if rec is not None:
+            elapsed = time.monotonic() - rec.started
+            recording = {'folder': str(rec.folder), 'name': rec.folder.name,
+                         'elapsed_s': elapsed, 'step': rec.step, 'duration_s': rec.duration_s,
+                         'remaining_s': None if rec.duration_s is None
+                         else max(0.0, rec.duration_s - elapsed)}
+        return {'recorder': self.backend.recorder(), 'output_dir': self.output_dir(),
+                'recording': recording, 'last': self.last,
+                'status': status_rows(self.backend.latest_statuses()),
+                'hints': self.live.hints, 'live': self.live.stats.to_dict(),
+                'protocol': self.protocol_walk(subject_id if subject_id is not None
+                                               else self.subject_id)}
+
+
+# ----------------------------------------------------------------------------- the routes
+
+def _static(name: str) -> bytes:
+    return resources.files('stereofas_ros.console').joinpath('static', name).read_bytes()
+
+
+STATIC_TYPES = {'.html': 'text/html', '.js': 'text/javascript', '.css': 'text/css'}
+
+
+def make_app(console: Console, token: str | None = None) -> web.Application:
+    """The aiohttp application; ``token``: required on every request (not on loopback)."""
+
+    @web.middleware
+    async def check_token(request: web.Request, handler: Any) -> web.StreamResponse:
+        if token is None:
+            return await handler(request)
+        given = request.query.get('token') or request.cookies.get(COOKIE, '')
+        if not hmac.compare_digest(given.encode(), token.encode()):
+            raise web.HTTPForbidden(text='expected the console token (?token=... in the URL'
+                                    ' the console printed)')
+        response = await handler(request)
+        if 'token' in request.query and not response.prepared:
+            response.set_cookie(COOKIE, token, httponly=True, samesite='Strict')
+        return response
+
+    app = web.Application(middlewares=[check_token], client_max_size=64 * 1024)
+    app['console'] = console
+
+    async def index(_req: web.Request) -> web.Response:
+        return web.Response(body=_static('index.html'), content_type='text/html',
+                            headers={'Cache-Control': 'no-store'})
+
+    async def static(req: web.Request) -> web.Response:
+        name = req.match_info['name']
+        kind = STATIC_TYPES.get(Path(name).suffix)
+        if kind is None or '/' in name:
+            raise web.HTTPNotFound()
+        try:
+            return web.Response(body=_static(name), content_type=kind)
+        except FileNotFoundError:
+            raise web.HTTPNotFound() from None
+
+    async def body_of(req: web.Request) -> dict[str, Any]:
+        try:
+            body = await req.json()
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            raise web.HTTPBadRequest(text='expected a JSON body') from None
+        if not isinstance(body, dict):
+            raise web.HTTPBadRequest(text='expected a JSON object')
+        return body
+
+    async def state(req: web.Request) -> web.Response:
+        return web.json_response(console.state(req.query.get('subject_id')))
+
+    async def form(_req: web.Request) -> web.Response:
+        return web.json_response(form_schema())
+
+    async def validate(req: web.Request) -> web.Response:
+        body = await body_of(req)
+        result = check_form(body.get('form') or {})
+        return web.json_response({'ok': result.ok, 'errors': result.errors})
+
+    async def start(req: web.Request) -> web.Response:
+        code, body = await console.start(await body_of(req))
+        return web.json_response(body, status=code)
+
+    async def stop(_req: web.Request) -> web.Response:
+        code, body = await console.stop()
+        return web.json_response(body, status=code)
+
+    async def sessions(_req: web.Request) -> web.Response:
+        out = console.output_dir()
+        return web.json_response({'output_dir': out,
+                                  'sessions': list_sessions(out) if out else []})
+
+    async def preview(req: web.Request) -> web.Response:
+        out = console.output_dir()
+        try:
+            if out is None:
+                raise StereofasError('the recorder output_dir is not known yet')
+            folder = session_folder_in(out, req.match_info['name'])
+            png = await asyncio.to_thread(console.previews.png, folder)
+        except StereofasError as exc:
+            raise web.HTTPNotFound(text=str(exc)) from None
+        return web.Response(body=png, content_type='image/png',
+                            headers={'Cache-Control': 'no-store'})
+
+    async def frame(req: web.Request) -> web.Response:
+        view = req.match_info['view']
+        if view not in VIEWS:
+            raise web.HTTPNotFound(text=f'expected a view of {list(VIEWS)}')
+        console.live.watchers += 1
+        try:
+            got = await console.live.wait_newer({}, timeout=5.0)
+        finally:
+            console.live.watchers -= 1
+        if view not in got:
+            raise web.HTTPServiceUnavailable(text=f'no {view} image yet')
+        return web.Response(body=got[view][1], content_type='image/jpeg',
+                            headers={'Cache-Control': 'no-store'})
+
+    async def ws(req: web.Request) -> web.WebSocketResponse:
+        sock = web.WebSocketResponse(heartbeat=20.0)
+        await sock.prepare(req)
+        subject: list[str | None] = [None]
+
+        async def receive() -> None:
+            async for msg in sock:  # the page says whose protocol walk it wants
+                if msg.type == WSMsgType.TEXT:
+                    with contextlib.suppress(ValueError, AttributeError):
+                        subject[0] = str(json.loads(msg.data).get('subject_id', ''))
+
+        reader = asyncio.create_task(receive())
+        console.live.watchers += 1
+        seen: dict[str, int] = {}
+        next_state = 0.0
+        try:
+            while not sock.closed:
+                now = time.monotonic()
+                if now >= next_state:
+                    next_state = now + STATE_PERIOD_S
+                    await sock.send_str(json.dumps(console.state(subject[0])))
+                newer = await console.live.wait_newer(seen, timeout=STATE_PERIOD_S)
+                for view, (version, jpeg) in newer.items():
+                    # awaits while the socket's buffer is full: meanwhile newer frames
+                    # replace older ones and this viewer skips them
+                    await sock.send_bytes(bytes([VIEW_NAMES.index(view)]) + jpeg)
+                    console.live.count_sent(seen.get(view, 0), version)
+                    seen[view] = version
+        except (ConnectionResetError, RuntimeError):
+            pass
+        finally:
+            console.live.watchers -= 1
+            reader.cancel()
+        return sock
+
+    async def background(app_: web.Application) -> Any:
+        task = asyncio.create_task(console.live.run())
+        yield
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+    app.router.add_get('/', index)
+    app.router.add_get('/static/{name}', static)
+    app.router.add_get('/api/state', state)
+    app.router.add_get('/api/form', form)
+    app.router.add_post('/api/validate', validate)
+    app.router.add_post('/api/start', start)
+    app.router.add_post('/api/stop', stop)
+    app.router.add_get('/api/sessions', sessions)
+    app.router.add_get('/api/sessions/{name}/preview.png', preview)
+    app.router.add_get('/api/frame/{view}.jpg', frame)
+    app.router.add_get('/ws', ws)
+    app.cleanup_ctx.append(background)
+    return app

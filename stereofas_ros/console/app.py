@@ -7,7 +7,9 @@ rows, hints, protocol walk; ``POST /api/validate`` and ``POST /api/start`` with
 ``{"form": {...}, "step": N | null, "duration_s": S | null}``; ``POST /api/stop``;
 ``GET /api/sessions``; ``GET /api/sessions/{name}/preview.png``; ``GET /api/frame/{view}.jpg``;
 ``GET /ws`` the views (binary: one byte view index, then the JPEG) and the state (text,
-JSON) pushed twice a second.
+JSON) pushed twice a second; the page acks every frame it has shown (``{"ack": 1}``) and
+gets at most MAX_IN_FLIGHT frames ahead of its acks: a slow page skips frames (only the
+newest is sent next) instead of queueing stale ones.
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from stereofas_ros.console.views import VIEWS
 from stereofas_ros.errors import StereofasError
 
 STATE_PERIOD_S = 0.5
+MAX_IN_FLIGHT = len(VIEWS)  # frames sent to a page and not yet acked (shown)
 VIEW_NAMES = tuple(VIEWS)
 COOKIE = 'stereofas_console'
 
@@ -158,7 +161,8 @@ class Console:
         return {'recorder': self.backend.recorder(), 'output_dir': self.output_dir(),
                 'recording': recording, 'last': self.last,
                 'status': status_rows(self.backend.latest_statuses()),
-                'hints': self.live.hints, 'live': self.live.stats.to_dict(),
+                'hints': self.live.hints,
+                'live': {**self.live.stats.to_dict(), 'behind': self.live.behind()},
                 'protocol': self.protocol_walk(subject_id if subject_id is not None
                                                else self.subject_id)}
 
@@ -189,7 +193,6 @@ def make_app(console: Console, token: str | None = None) -> web.Application:
         return response
 
     app = web.Application(middlewares=[check_token], client_max_size=64 * 1024)
-    app['console'] = console
 
     async def index(_req: web.Request) -> web.Response:
         return web.Response(body=_static('index.html'), content_type='text/html',
@@ -268,16 +271,26 @@ def make_app(console: Console, token: str | None = None) -> web.Application:
         sock = web.WebSocketResponse(heartbeat=20.0)
         await sock.prepare(req)
         subject: list[str | None] = [None]
+        in_flight = [0]
+        acked = asyncio.Event()
 
         async def receive() -> None:
-            async for msg in sock:  # the page says whose protocol walk it wants
-                if msg.type == WSMsgType.TEXT:
-                    with contextlib.suppress(ValueError, AttributeError):
-                        subject[0] = str(json.loads(msg.data).get('subject_id', ''))
+            # the page says whose protocol walk it wants, and acks each frame it has shown
+            async for msg in sock:
+                if msg.type != WSMsgType.TEXT:
+                    continue
+                with contextlib.suppress(ValueError, AttributeError, TypeError):
+                    data = json.loads(msg.data)
+                    if 'ack' in data:
+                        in_flight[0] = max(0, in_flight[0] - int(data['ack']))
+                        acked.set()
+                    if 'subject_id' in data:
+                        subject[0] = str(data['subject_id'])
 
         reader = asyncio.create_task(receive())
         console.live.watchers += 1
         seen: dict[str, int] = {}
+        console.live.viewers.append(seen)
         next_state = 0.0
         try:
             while not sock.closed:
@@ -285,17 +298,22 @@ def make_app(console: Console, token: str | None = None) -> web.Application:
                 if now >= next_state:
                     next_state = now + STATE_PERIOD_S
                     await sock.send_str(json.dumps(console.state(subject[0])))
+                if in_flight[0] >= MAX_IN_FLIGHT:  # a slow page: wait, newer frames replace
+                    acked.clear()               # the ones it has not got yet
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(acked.wait(), STATE_PERIOD_S)
+                    continue
                 newer = await console.live.wait_newer(seen, timeout=STATE_PERIOD_S)
                 for view, (version, jpeg) in newer.items():
-                    # awaits while the socket's buffer is full: meanwhile newer frames
-                    # replace older ones and this viewer skips them
                     await sock.send_bytes(bytes([VIEW_NAMES.index(view)]) + jpeg)
                     console.live.count_sent(seen.get(view, 0), version)
                     seen[view] = version
+                    in_flight[0] += 1
         except (ConnectionResetError, RuntimeError):
             pass
         finally:
             console.live.watchers -= 1
+            console.live.viewers.remove(seen)
             reader.cancel()
         return sock
 

@@ -44,6 +44,7 @@ class LiveViews:
         self.hints: dict[str, Any] | None = None
         self.stats = LiveStats()
         self.watchers = 0
+        self.viewers: list[dict[str, int]] = []  # per viewer: view -> version it last got
         self._seen: dict[str, int] = {}
         self._hints_at = 0.0
         self._changed: asyncio.Condition | None = None
@@ -111,6 +112,12 @@ class LiveViews:
             except TimeoutError:
                 return {}
         return newer()
+
+    def behind(self) -> list[int]:
+        """Per viewer, the frames drawn since the ones it last got (a slow viewer's grows;
+        it will only get the newest)."""
+        return [sum(v - seen.get(name, 0) for name, (v, _) in self.jpegs.items())
+                for seen in self.viewers]
 
     def count_sent(self, before: int, now: int) -> None:
         """A viewer got version ``now`` of a view after ``before``: the ones between it

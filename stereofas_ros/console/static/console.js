@@ -135,6 +135,7 @@ function connect() {
     ev.data.slice(0, 1).arrayBuffer().then((head) => {
       const img = $(`#view-${VIEWS[new Uint8Array(head)[0]]}`);
       const old = img.src;
+      img.onload = () => { if (sock.readyState === 1) sock.send('{"ack": 1}'); };
       img.src = URL.createObjectURL(ev.data.slice(1, ev.data.size, 'image/jpeg'));
       img.dataset.frames = Number(img.dataset.frames) + 1;
       if (old.startsWith('blob:')) URL.revokeObjectURL(old);

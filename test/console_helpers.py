@@ -97,3 +97,56 @@ class FakeBackend:
                                         'topics': {'/camera/rgb/image_raw':
                                                    {'count': 12, 'dropped': 2}}})
         return True, f'recorded 12 messages into {folder}'
+
+
+class ServerThread:
+    """The console's aiohttp app served on a random loopback port from a thread of its own
+    (so that tests may block: a browser, urllib)."""
+
+    def __init__(self, console: Any, token: str | None = None) -> None:
+        import asyncio
+        import threading
+
+        from aiohttp import web
+
+        from stereofas_ros.console import make_app
+
+        self.loop = asyncio.new_event_loop()
+        self.runner = web.AppRunner(make_app(console, token))
+        ready = threading.Event()
+
+        def serve() -> None:
+            asyncio.set_event_loop(self.loop)
+            self.loop.run_until_complete(self.runner.setup())
+            site = web.TCPSite(self.runner, '127.0.0.1', 0)
+            self.loop.run_until_complete(site.start())
+            self.port = site._server.sockets[0].getsockname()[1]  # noqa: SLF001
+            ready.set()
+            self.loop.run_forever()
+
+        self.thread = threading.Thread(target=serve, daemon=True)
+        self.thread.start()
+        assert ready.wait(10)
+        self.url = f'http://127.0.0.1:{self.port}'
+
+    def close(self) -> None:
+        import asyncio
+
+        asyncio.run_coroutine_threadsafe(self.runner.cleanup(), self.loop).result(10)
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        self.thread.join(5)
+
+
+def http_json(url: str, body: Any = None) -> tuple[int, Any]:
+    """GET (or POST ``body`` as JSON) and the decoded answer, error statuses included."""
+    import json
+    import urllib.error
+    import urllib.request
+
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, headers={'Content-Type': 'application/json'})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read())

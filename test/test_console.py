@@ -21,6 +21,7 @@ from stereofas_ros.console import (
     check_form,
     decode_image,
     finished_metadata,
+    from_quality,
     list_sessions,
     make_app,
     parse_protocol,
@@ -133,6 +134,21 @@ def test_simple_hints_give_the_centre_distance_and_exposure():
     assert 'no depth in the image centre' in h['messages']
     far = simple_hints(None, None, np.full((9, 9), 1500, np.uint16))
     assert 'too far (1.50 m): come closer' in far['messages']
+    ir10 = simple_hints(None, np.full((9, 9), 900, np.uint16), None)  # 10-bit: 225 of 255
+    assert ir10['exposure'] == 'bright'
+
+
+def test_quality_figures_become_the_same_hints():
+    class Quality:  # the shape of quality.FrameQuality (face box, exposure, distance)
+        face_box = None
+        sharpness = 12.5
+        exposure = 'ok'
+        distance_m = 0.2
+
+    h = from_quality(Quality())
+    assert h['source'] == 'quality' and h['face'] is False
+    assert h['messages'] == ['no face in view', 'too close (0.20 m): step back']
+    assert h['sharpness'] == 12.5
 
 
 def test_status_rows_colour_levels_and_mark_old_ones_stale():
@@ -231,7 +247,7 @@ def test_a_slow_viewer_skips_frames_and_holds_nobody_up(tmp_path):
             got = {v: 0 for v in VIEWS}
             loop = asyncio.get_running_loop()
             t0 = loop.time()
-            while loop.time() - t0 < 3.0:
+            while loop.time() - t0 < 2.0:
                 msg = await fast.receive(timeout=5)
                 if msg.type == WSMsgType.BINARY:
                     got[list(VIEWS)[msg.data[0]]] += 1

@@ -3,7 +3,7 @@
 They come from ``stereofas_ros.quality.frame_quality`` (face box, sharpness, exposure,
 distance) when that package is installed, read through the small adapter below; without it
 (or when it fails on a frame) from simple figures computed here: the mean brightness and
-the share of saturated pixels, and the median depth in the image centre."""
+the share of saturated pixels (of RGB, else IR), and the median depth in the image centre."""
 
 from __future__ import annotations
 
@@ -12,6 +12,8 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from stereofas_ros.console.views import to_gray8
 
 DISTANCE_RANGE_M = (0.3, 1.0)  # the module's working range; outside: a hint
 DARK, BRIGHT = 50.0, 200.0  # mean grey level (0-255) below / above: under / over exposed
@@ -71,7 +73,8 @@ def _exposure_label(mean: float | None, saturated: float = 0.0) -> str | None:
 def simple_hints(rgb: np.ndarray | None, ir: np.ndarray | None,
                  depth_mm: np.ndarray | None) -> dict[str, Any]:
     """The hints without the quality package (face unknown)."""
-    grey = ir if ir is not None else (rgb.mean(axis=2) if rgb is not None else None)
+    # exposure of the colour camera (the flood-lit IR image is dim by design), else of IR
+    grey = rgb.mean(axis=2) if rgb is not None else (to_gray8(ir) if ir is not None else None)
     label = None
     mean = None
     if grey is not None:

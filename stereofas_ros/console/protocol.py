@@ -48,8 +48,7 @@ class Step:
                 'lighting': self.lighting, 'distance_m': self.distance_m}
 
     def to_dict(self) -> dict[str, Any]:
-        return {**self.metadata_fields(), 'duration_s': self.duration_s,
-                'label': self.label or f'{self.attack_type} {self.pai_id}'.strip()}
+        return {**self.metadata_fields(), 'duration_s': self.duration_s, 'label': self.label}
 
 
 @dataclass(frozen=True)

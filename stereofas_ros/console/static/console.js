@@ -62,7 +62,7 @@ function showProtocol(p) {
   let current = false;
   p.steps.forEach((s, i) => {
     const li = document.createElement('li');
-    li.textContent = `${s.label}: ${s.attack_type}${s.pai_id ? ' ' + s.pai_id : ''}, ${s.lighting || '-'},` +
+    li.textContent = `${s.label ? s.label + ': ' : ''}${s.attack_type}${s.pai_id ? ' ' + s.pai_id : ''}, ${s.lighting || '-'},` +
       ` ${s.distance_m} m, ${s.duration_s ? s.duration_s + ' s' : 'manual'} `;
     if (s.done) li.classList.add('done');
     else if (!current) { li.classList.add('current'); current = true; }

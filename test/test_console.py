@@ -21,6 +21,7 @@ from stereofas_ros.console import (
     check_form,
     decode_image,
     finished_metadata,
+    frame_hints,
     from_quality,
     list_sessions,
     make_app,
@@ -139,16 +140,32 @@ def test_simple_hints_give_the_centre_distance_and_exposure():
 
 
 def test_quality_figures_become_the_same_hints():
-    class Quality:  # the shape of quality.FrameQuality (face box, exposure, distance)
-        face_box = None
-        sharpness = 12.5
-        exposure = 'ok'
-        distance_m = 0.2
+    nan = float('nan')
 
-    h = from_quality(Quality())
+    class Quality:  # the fields of quality.FrameQuality
+        def __init__(self, box, **kw):
+            self.box = box
+            for k in ('sharpness', 'rgb_mean', 'rgb_clipped', 'ir_mean', 'ir_saturated',
+                      'ir_dark', 'distance_m', 'depth_valid'):
+                setattr(self, k, kw.get(k, nan))
+
+    fallback = {'distance_m': 0.6, 'exposure': 'ok'}
+    h = from_quality(Quality(None), fallback)
     assert h['source'] == 'quality' and h['face'] is False
-    assert h['messages'] == ['no face in view', 'too close (0.20 m): step back']
-    assert h['sharpness'] == 12.5
+    assert h['messages'] == ['no face in view']  # distance and exposure: the fallback's
+    h = from_quality(Quality((1, 2, 3, 4), sharpness=12.5, rgb_mean=0.1, rgb_clipped=0.0,
+                             distance_m=0.2, ir_saturated=0.2))
+    assert h['face'] is True and h['sharpness'] == 12.5
+    assert h['messages'] == ['too close (0.20 m): step back', 'image too dark',
+                             'IR saturated on the face']
+
+
+def test_hints_from_the_quality_package_when_it_is_there():
+    pytest.importorskip('stereofas_ros.quality', reason='no quality package on this branch')
+    arrays = {t: decode_image(raw) for t, raw in images(3).items()}
+    h = frame_hints(arrays)
+    assert h['source'] == 'quality' and h['face'] is False  # a flat image has no face
+    assert h['distance_m'] == pytest.approx(0.3)  # the simple centre median fills in
 
 
 def test_status_rows_colour_levels_and_mark_old_ones_stale():

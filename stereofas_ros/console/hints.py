@@ -1,19 +1,22 @@
 """Face-in-view, distance and exposure hints for the operator, from the newest frames.
 
-They come from ``stereofas_ros.quality.frame_quality`` (face box, sharpness, exposure,
-distance) when that package is installed, read through the small adapter below; without it
-(or when it fails on a frame) from simple figures computed here: the mean brightness and
+They come from ``stereofas_ros.quality.frame_quality`` of the aligned frame (face box,
+sharpness, exposure, distance inside the box) when that package is there, read through the
+small adapter below (imported lazily: the console works without it); without it (or when
+it refuses a frame) from simple figures computed here: the mean brightness and
 the share of saturated pixels (of RGB, else IR), and the median depth in the image centre."""
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
 
 from stereofas_ros.console.views import to_gray8
+from stereofas_ros.errors import StereofasError
 
 DISTANCE_RANGE_M = (0.3, 1.0)  # the module's working range; outside: a hint
 DARK, BRIGHT = 50.0, 200.0  # mean grey level (0-255) below / above: under / over exposed
@@ -28,36 +31,32 @@ def _quality_function() -> Callable[..., Any] | None:
     return getattr(module, 'frame_quality', None)
 
 
-def _first(obj: Any, *names: str) -> Any:
-    for n in names:
-        value = getattr(obj, n, None)
-        if value is not None:
-            return value
-    return None
-
-
-def _number(value: Any) -> float | None:
+def _finite(value: Any) -> float | None:
     try:
-        return None if value is None else float(value)
+        v = float(value)
     except (TypeError, ValueError):
         return None
+    return v if math.isfinite(v) else None
 
 
-def from_quality(q: Any) -> dict[str, Any]:
-    """A FrameQuality (face box, sharpness, exposure, distance) as the page's hints."""
-    box = _first(q, 'face_box', 'face', 'box')
-    exposure = _first(q, 'exposure', 'exposure_hint')
-    distance = _number(_first(q, 'distance_m', 'distance'))
-    if distance is not None and distance > 20:  # given in mm
-        distance /= 1000.0
-    exposure_text = exposure if isinstance(exposure, str) else \
-        _first(exposure, 'label', 'hint', 'name')
-    mean = _number(_first(exposure, 'mean', 'mean_level')) if exposure is not None else None
-    hints = {'source': 'quality', 'face': box is not None,
-             'distance_m': distance, 'sharpness': _number(_first(q, 'sharpness')),
-             'exposure': str(exposure_text) if exposure_text is not None
-             else _exposure_label(mean)}
-    return _with_messages(hints)
+def from_quality(q: Any, fallback: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A ``quality.FrameQuality`` (figures inside the face box, NaN without one: box,
+    sharpness, rgb_mean / ir_mean as fractions of full scale, rgb_clipped, ir_saturated,
+    ir_dark, distance_m) as the page's hints; ``fallback`` (the simple hints) fills what
+    it lacks when no face was found."""
+    rgb_mean, clipped = _finite(q.rgb_mean), _finite(q.rgb_clipped)
+    exposure = None if rgb_mean is None else _exposure_label(
+        rgb_mean * 255.0, clipped or 0.0)
+    hints: dict[str, Any] = {'source': 'quality', 'face': q.box is not None,
+             'distance_m': _finite(q.distance_m), 'sharpness': _finite(q.sharpness),
+             'exposure': exposure}
+    for key in ('distance_m', 'exposure'):
+        if hints[key] is None and fallback is not None:
+            hints[key] = fallback.get(key)
+    out = _with_messages(hints)
+    if (_finite(q.ir_saturated) or 0.0) > SATURATED_SHARE:
+        out['messages'] = [*out['messages'], 'IR saturated on the face']
+    return out
 
 
 def _exposure_label(mean: float | None, saturated: float = 0.0) -> str | None:
@@ -111,13 +110,19 @@ def _with_messages(h: dict[str, Any]) -> dict[str, Any]:
     return h
 
 
-def frame_hints(rgb: np.ndarray | None, ir: np.ndarray | None,
-                depth_mm: np.ndarray | None) -> dict[str, Any]:
-    """The hints of one capture (any image may be missing)."""
+def frame_hints(arrays: Mapping[str, np.ndarray]) -> dict[str, Any]:
+    """The hints of the newest images (topic -> pixels; any may be missing): the quality
+    figures of the aligned frame when the quality package is there, else the simple ones."""
+    rgbi, depth = arrays.get('aligned/rgbi/image_raw'), arrays.get('aligned/depth/image_raw')
+    raw_depth = arrays.get('depth/image_raw')
+    simple = simple_hints(arrays.get('rgb/image_raw'), arrays.get('ir/image_raw'),
+                          raw_depth if raw_depth is not None else depth)
     quality = _quality_function()
-    if quality is not None and rgb is not None and ir is not None and depth_mm is not None:
-        try:
-            return from_quality(quality(rgb, ir, depth_mm))
-        except Exception:  # noqa: BLE001 - an API mismatch falls back to the simple hints
-            pass
-    return simple_hints(rgb, ir, depth_mm)
+    if quality is None or rgbi is None or depth is None or depth.shape != rgbi.shape[:2]:
+        return simple
+    try:
+        q = quality(np.ascontiguousarray(rgbi[..., :3]), np.ascontiguousarray(rgbi[..., 3]),
+                    depth)
+    except StereofasError:
+        return simple
+    return from_quality(q, simple)

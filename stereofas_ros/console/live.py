@@ -74,8 +74,7 @@ class LiveViews:
             self.jpegs[view] = (version, encode_jpeg(img))
             changed = True
         if with_hints:
-            self.hints = frame_hints(arrays.get('rgb/image_raw'), arrays.get('ir/image_raw'),
-                                     arrays.get('depth/image_raw'))
+            self.hints = frame_hints(arrays)
         if changed:
             self.stats.rendered += 1
             self.stats.render_ms = [*self.stats.render_ms[-99:],

@@ -3,7 +3,7 @@ validator, the campaign protocol and its walk, the live views as JPEG, the quali
 today's sessions and their previews, and the aiohttp app that serves the page
 (``ros.console_bridge`` is its ROS side, ``nodes.console`` runs both)."""
 
-from stereofas_ros.console.app import Console, make_app
+from stereofas_ros.console.app import make_app
 from stereofas_ros.console.backend import ConsoleBackend
 from stereofas_ros.console.form import FIELDS, FormResult, check_form, form_schema
 from stereofas_ros.console.hints import frame_hints, from_quality, simple_hints
@@ -16,6 +16,7 @@ from stereofas_ros.console.sessions import (
     session_folder_in,
     session_record,
 )
+from stereofas_ros.console.state import Console, Recording
 from stereofas_ros.console.status import LEVELS, status_row, status_rows
 from stereofas_ros.console.views import (
     VIEW_TOPICS,
@@ -39,6 +40,7 @@ __all__ = [
     'LiveViews',
     'PreviewCache',
     'Protocol',
+    'Recording',
     'Step',
     'check_form',
     'decode_image',

@@ -1,18 +1,18 @@
 """The session form: the recorder's parameters as the operator typed them, checked by the
-recorder's own validator (``SessionMetadata.create``), with one reason per bad field."""
+recorder's own validator (``session.field_error``, ``SessionMetadata.create``), with one
+reason per bad field."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.session import AttackType, SessionMetadata
+from stereofas_ros.session import AttackType, SessionMetadata, field_error
 
 # The recorder's metadata parameters (ros.recording.METADATA), the form's input names.
-FIELDS = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'distance_m', 'operator', 'notes')
-_PLACEHOLDER = {'subject_id': 'x', 'attack_type': 'live'}
+FIELDS = tuple(f.name for f in fields(SessionMetadata))
 
 
 @dataclass
@@ -47,10 +47,9 @@ def check_form(values: Mapping[str, Any]) -> FormResult:
     typed = _typed(values)
     errors: dict[str, str] = {}
     for name, value in typed.items():
-        try:
-            SessionMetadata.create(**{**_PLACEHOLDER, name: value})
-        except StereofasError as exc:
-            errors[name] = str(exc)
+        reason = field_error(name, value)
+        if reason is not None:
+            errors[name] = reason
     for name in ('subject_id', 'attack_type'):
         if name not in typed and name not in errors:
             errors[name] = f'expected {name}, got none'

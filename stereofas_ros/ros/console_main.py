@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+import os
 import secrets
 import tempfile
 import threading
@@ -31,6 +32,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--fps', type=float, default=5.0, help='live view rate (default 5)')
     p.add_argument('--attach-only', action='store_true',
                    help='never start an acquisition, wait for one')
+    p.add_argument('--nice', type=int, default=10, help='scheduling niceness added to the'
+                   ' console (after starting the acquisition, which keeps its own): on a'
+                   ' busy machine the acquisition wins the CPU (default 10; 0: none)')
 
 
 def is_loopback(host: str) -> bool:
@@ -42,9 +46,26 @@ def is_loopback(host: str) -> bool:
         return False
 
 
+def lower_priority(n: int) -> None:
+    """Add ``n`` to the niceness of every thread of this process (Linux keeps one per
+    thread: the DDS and executor threads are already running); later threads inherit it."""
+    tasks = Path('/proc/self/task')
+    if not tasks.is_dir():
+        os.nice(n)
+        return
+    for tid in (int(t) for t in os.listdir(tasks)):
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid,
+                           min(19, os.getpriority(os.PRIO_PROCESS, tid) + n))
+        except OSError:  # the thread has ended
+            continue
+
+
 def check_args(args: argparse.Namespace) -> None:
     if not 0 <= args.port <= 65535:
         raise StereofasError(f'expected --port in [0, 65535], got {args.port}')
+    if not 0 <= args.nice <= 19:
+        raise StereofasError(f'expected --nice in [0, 19], got {args.nice}')
     if not 0.2 <= args.fps <= 30:
         raise StereofasError(f'expected --fps in [0.2, 30], got {args.fps}')
 
@@ -87,6 +108,8 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
             child = NodeProcess('acquisition', {'output_dir': str(out),
                                                 'synthetic.loop_frames': 60},
                                 namespace=args.namespace, log=log)
+        if args.nice > 0:
+            lower_priority(args.nice)  # after the child started: it keeps its own
         token = None if is_loopback(args.host) else secrets.token_urlsafe(16)
         console = Console(bridge, protocol, fps=args.fps)
         shown = f'[{args.host}]' if ':' in args.host else args.host

@@ -6,6 +6,7 @@ failure)."""
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -13,38 +14,27 @@ from stereofas_ros.bag import BagWriter
 from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.params import Param
-from stereofas_ros.session import AttackType, SessionMetadata, SessionWriter
+from stereofas_ros.session import AttackType, SessionMetadata, SessionWriter, field_error
 
 METADATA = ('subject_id', 'attack_type', 'pai_id', 'lighting', 'distance_m', 'operator',
             'notes')
-_PLACEHOLDER = {'subject_id': 'x', 'attack_type': 'live'}
-
-
-def _metadata_check(name: str) -> Callable[[Any], str | None]:
-    def check(value: Any) -> str | None:
-        try:
-            SessionMetadata.create(**{**_PLACEHOLDER, name: value})
-        except StereofasError as exc:
-            return str(exc)
-        return None
-    return check
 
 
 RECORDING_SPECS = [
     Param('output_dir', 'sessions', 'folder that receives one folder per session'),
     Param('autostart', False, 'start a session at launch', read_only=True),
     Param('subject_id', 'anonymous', 'subject identifier (letters, digits, . _ -)',
-          check=_metadata_check('subject_id'), keep_bad=True),
+          check=partial(field_error, 'subject_id'), keep_bad=True),
     Param('attack_type', 'live', 'presentation', choices=tuple(a.value for a in AttackType),
           keep_bad=True),
-    Param('pai_id', '', 'presentation attack instrument id', check=_metadata_check('pai_id'),
+    Param('pai_id', '', 'presentation attack instrument id', check=partial(field_error, 'pai_id'),
           keep_bad=True),
-    Param('lighting', '', 'lighting conditions', check=_metadata_check('lighting'),
+    Param('lighting', '', 'lighting conditions', check=partial(field_error, 'lighting'),
           keep_bad=True),
     Param('distance_m', 0.0, 'subject distance (m, 0: unknown)', range=(0.0, 10.0)),
-    Param('operator', '', 'who recorded the session', check=_metadata_check('operator'),
+    Param('operator', '', 'who recorded the session', check=partial(field_error, 'operator'),
           keep_bad=True),
-    Param('notes', '', 'free text', check=_metadata_check('notes'), keep_bad=True),
+    Param('notes', '', 'free text', check=partial(field_error, 'notes'), keep_bad=True),
     Param('calibration.files', [''], 'more calibration files to copy (e.g. camera_info YAMLs)'),
 ]
 RIG_DIR_SPEC = Param('calibration.rig_dir', '', 'rig folder whose files are copied into the'

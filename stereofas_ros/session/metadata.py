@@ -181,6 +181,17 @@ class SessionMetadata:
         return cls.from_dict(data)
 
 
+def field_error(name: str, value: object) -> str | None:
+    """Why ``value`` is refused for the metadata field ``name`` (None: accepted), by the
+    rules of :meth:`SessionMetadata.create`: the recorder's parameter checks and the
+    console's form use this one validator."""
+    try:
+        SessionMetadata.create(**{'subject_id': 'x', 'attack_type': 'live', name: value})
+    except SessionError as exc:
+        return str(exc)
+    return None
+
+
 def load_metadata(path: str | os.PathLike[str]) -> SessionMetadata:
     """Read metadata from a YAML file: a plain mapping or a ``session.yaml``."""
     p = Path(path)

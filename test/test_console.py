@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 from datetime import datetime, timedelta, timezone
 
 import cv2
@@ -18,6 +19,7 @@ from console_helpers import FakeBackend, images, write_session
 from stereofas_ros.console import (
     VIEWS,
     Console,
+    SessionIndex,
     check_form,
     decode_image,
     finished_metadata,
@@ -32,7 +34,7 @@ from stereofas_ros.console import (
 )
 from stereofas_ros.console.views import SCALE_H
 from stereofas_ros.errors import SessionError
-from stereofas_ros.session import SessionMetadata
+from stereofas_ros.session import SessionMetadata, write_session_yaml
 
 PROTOCOL = {'name': 'spring', 'required': ['operator'], 'steps': [
     {'attack_type': 'live', 'lighting': 'office', 'distance_m': 0.5, 'duration_s': 0.3},
@@ -104,6 +106,11 @@ def test_todays_sessions_are_listed_newest_first_with_their_counts(tmp_path):
     assert rows[0]['messages'] == 7 and rows[0]['dropped'] == 1
     assert rows[0]['metadata']['subject_id'] == 's-01'
     assert len(list_sessions(tmp_path, day='')) == 3
+    index = SessionIndex()
+    assert index.sessions(tmp_path)[0]['stopped'] is not None
+    os.utime(b / 'session.yaml', ns=(1, 1))  # a changed file is read again ...
+    write_session_yaml(b, md, {'started': 'then'})  # ... (this one is still recording)
+    assert index.sessions(tmp_path)[0]['stopped'] is None
 
 
 # ---------------------------------------------------------------------- views and hints

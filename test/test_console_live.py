@@ -145,6 +145,9 @@ def test_the_page_in_a_headless_browser(live, tmp_path):
             page.wait_for_function("Number(document.querySelector('#view-rgb').dataset.frames)"
                                    f" >= {frames + 2}", timeout=30000)
             assert page.locator('#view-rgb').screenshot() != first  # the live view moves
+            page.wait_for_function("/distance: 0\\.\\d\\d m/.test("
+                                   "document.querySelector('#hintline').textContent)",
+                                   timeout=10000)  # the hints: the face at ~0.5 m
             page.fill('input[name=subject_id]', 'bad/../id')
             err = page.locator('.err[data-for=subject_id]')
             err.filter(has_text='A-Z a-z 0-9').wait_for(timeout=10000)

@@ -11,6 +11,7 @@ from stereofas_ros.console.live import LiveStats, LiveViews
 from stereofas_ros.console.previews import PreviewCache
 from stereofas_ros.console.protocol import Protocol, Step, load_protocol, parse_protocol
 from stereofas_ros.console.sessions import (
+    SessionIndex,
     finished_metadata,
     list_sessions,
     session_folder_in,
@@ -41,6 +42,7 @@ __all__ = [
     'PreviewCache',
     'Protocol',
     'Recording',
+    'SessionIndex',
     'Step',
     'check_form',
     'decode_image',

@@ -26,7 +26,7 @@ from typing import Any
 from aiohttp import WSMsgType, web
 
 from stereofas_ros.console.form import check_form, form_schema
-from stereofas_ros.console.sessions import list_sessions, session_folder_in
+from stereofas_ros.console.sessions import session_folder_in
 from stereofas_ros.console.state import Console
 from stereofas_ros.console.views import VIEWS
 from stereofas_ros.errors import StereofasError
@@ -109,7 +109,7 @@ def make_app(console: Console, token: str | None = None) -> web.Application:
     async def sessions(_req: web.Request) -> web.Response:
         out = console.output_dir()
         return web.json_response({'output_dir': out,
-                                  'sessions': list_sessions(out) if out else []})
+                                  'sessions': console.index.sessions(out) if out else []})
 
     async def preview(req: web.Request) -> web.Response:
         out = console.output_dir()

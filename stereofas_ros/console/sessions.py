@@ -28,25 +28,47 @@ def _text(value: Any) -> str | None:
     return None if value is None else str(value)
 
 
+class SessionIndex:
+    """The sessions of one output folder, each session.yaml parsed again only when it
+    changed (the page asks twice a second; a campaign has hundreds of sessions)."""
+
+    def __init__(self) -> None:
+        self._cache: dict[Path, tuple[int, dict[str, Any] | None]] = {}
+
+    def record(self, folder: Path) -> dict[str, Any] | None:
+        path = folder / 'session.yaml'
+        try:
+            mtime = path.stat().st_mtime_ns
+        except OSError:
+            return None
+        cached = self._cache.get(folder)
+        if cached is None or cached[0] != mtime:
+            try:
+                rec: dict[str, Any] | None = session_record(folder)
+            except StereofasError:
+                rec = None
+            cached = self._cache[folder] = (mtime, rec)
+        return cached[1]
+
+    def sessions(self, output_dir: str | os.PathLike[str], day: str | None = None
+                 ) -> list[dict[str, Any]]:
+        """The readable sessions of ``output_dir`` started on ``day`` (UTC ``YYYYMMDD``,
+        default today; ``''``: all), newest first; folders without a readable session.yaml
+        are left out."""
+        if day is None:
+            day = datetime.now(timezone.utc).strftime('%Y%m%d')
+        out = Path(output_dir)
+        if not out.is_dir():
+            return []
+        records = (self.record(f) for f in sorted(out.iterdir(), reverse=True)
+                   if f.name.startswith(day))
+        return [r for r in records if r is not None]
+
+
 def list_sessions(output_dir: str | os.PathLike[str], day: str | None = None
                   ) -> list[dict[str, Any]]:
-    """The readable sessions of ``output_dir`` started on ``day`` (UTC ``YYYYMMDD``, default
-    today; ``''``: all), newest first; folders without a readable session.yaml are left
-    out."""
-    if day is None:
-        day = datetime.now(timezone.utc).strftime('%Y%m%d')
-    out = Path(output_dir)
-    if not out.is_dir():
-        return []
-    records = []
-    for folder in sorted(out.iterdir(), reverse=True):
-        if not folder.name.startswith(day) or not (folder / 'session.yaml').is_file():
-            continue
-        try:
-            records.append(session_record(folder))
-        except StereofasError:
-            continue
-    return records
+    """:meth:`SessionIndex.sessions` without a cache."""
+    return SessionIndex().sessions(output_dir, day)
 
 
 def finished_metadata(records: list[dict[str, Any]]) -> list[SessionMetadata]:

@@ -15,7 +15,7 @@ from stereofas_ros.console.form import check_form
 from stereofas_ros.console.live import LiveViews
 from stereofas_ros.console.previews import PreviewCache
 from stereofas_ros.console.protocol import Protocol
-from stereofas_ros.console.sessions import finished_metadata, list_sessions, session_record
+from stereofas_ros.console.sessions import SessionIndex, finished_metadata, session_record
 from stereofas_ros.console.status import status_rows
 from stereofas_ros.errors import StereofasError
 
@@ -37,6 +37,7 @@ class Console:
         self.protocol = protocol
         self.live = LiveViews(backend.latest_images, fps)
         self.previews = PreviewCache(preview_dir)
+        self.index = SessionIndex()
         self.recording: Recording | None = None
         self.last: dict[str, Any] | None = None
         self.subject_id = ''
@@ -116,7 +117,7 @@ class Console:
             return None
         out = self.output_dir()
         done = self.protocol.done(subject_id, finished_metadata(
-            list_sessions(out, day='') if out else []))
+            self.index.sessions(out, day='') if out else []))
         return {'name': self.protocol.name, 'required': list(self.protocol.required),
                 'subject_id': subject_id,
                 'steps': [{**s.to_dict(), 'done': d}

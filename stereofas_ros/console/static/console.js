@@ -100,6 +100,10 @@ function showState(s) {
   showResult(s.last);
   showProtocol(s.protocol);
   showStatus(s.status || []);
+  const h = s.hints;
+  $('#hintline').textContent = h ? `face: ${h.face === null ? '?' : (h.face ? 'in view' : 'not found')}` +
+    `, distance: ${h.distance_m === null ? '?' : h.distance_m.toFixed(2) + ' m'}` +
+    `, exposure: ${h.exposure || '?'}${h.sharpness !== null ? ', sharpness ' + h.sharpness.toFixed(0) : ''}` : '';
   $('#hints').innerHTML = '';
   for (const m of (s.hints && s.hints.messages) || []) {
     const li = document.createElement('li'); li.textContent = m; $('#hints').appendChild(li);

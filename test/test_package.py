@@ -152,6 +152,8 @@ def test_pip_install_gives_the_ros_share_layout(installed):
     site_pkg = installed['site'] / 'stereofas_ros'
     assert (site_pkg / 'camera' / 'model.py').is_file()
     assert (site_pkg / 'data' / 'patterns' / 'astra' / 'astra_infinity.png').is_file()
+    for page in ('index.html', 'console.js', 'console.css'):  # the console's page
+        assert (site_pkg / 'console' / 'static' / page).is_file(), page
 
 
 def test_pip_install_puts_node_executables_where_ros2_run_looks(installed):

@@ -61,7 +61,9 @@ def live(tmp_path_factory):
 def test_it_finds_the_recorder_its_views_and_status(live):
     code, state = http_json(live['url'] + '/api/state')
     assert code == 200 and state['recorder'] == '/camera/acquisition'
-    assert state['output_dir'] == str((live['out'] / 'sessions').resolve())
+    # asked of the recorder without blocking the page: known after its answer
+    assert wait_until(lambda: http_json(live['url'] + '/api/state')[1]['output_dir']
+                      == str((live['out'] / 'sessions').resolve()), 10.0)
     assert wait_until(lambda: len(live['bridge'].latest_images()) == 5, 30.0)
     assert wait_until(lambda: any(r['name'] == 'acquisition: rgb/image_raw' for r in
                                   http_json(live['url'] + '/api/state')[1]['status']), 10.0)
@@ -158,7 +160,8 @@ def test_the_page_in_a_headless_browser(live, tmp_path):
             page.locator('#steps button[data-step="0"]').click()
             page.locator('#recbadge.rec').wait_for(timeout=20000)
             page.screenshot(path=str(shots / 'console_recording.png'))
-            page.locator('#steps li.done').first.wait_for(timeout=30000)
+            page.locator('#resulttext').filter(has_text='messages').wait_for(timeout=30000)
+            page.locator('#steps li.done').first.wait_for(timeout=10000)
             text = page.locator('#resulttext').inner_text()
             assert 'messages' in text and 'sub-08' in text
             if 'STEREOFAS_SCREENSHOTS' in os.environ:  # for the README, with the preview

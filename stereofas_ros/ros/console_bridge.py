@@ -44,6 +44,7 @@ class ConsoleBridge(Node):
         self._statuses: dict[str, tuple[dict[str, Any], float]] = {}
         self._recorder: tuple[float, str | None] = (0.0, None)
         self._output_dir: dict[str, str] = {}
+        self._asked: set[str] = set()  # get_parameters sent, no answer yet
         self._console_clients: dict[tuple[Any, str], Any] = {}
         self._lock = threading.Lock()
         qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -114,19 +115,27 @@ class ConsoleBridge(Node):
         return future.result()
 
     def output_dir(self) -> str | None:
+        """The recorder's output_dir (absolute; relative to this process's folder if the
+        recorder gave a relative one), None until its get_parameters has answered: never
+        blocks (the web side asks from its event loop), the first call sends the request."""
         node = self.recorder()
         if node is None:
             return None
-        if node not in self._output_dir:
-            try:
-                resp = self._call(GetParameters, f'{node}/get_parameters',
-                                  GetParameters.Request(names=['output_dir']))
-            except TimeoutError:
+        if node not in self._output_dir and node not in self._asked:
+            self._asked.add(node)
+            client = self._client(GetParameters, f'{node}/get_parameters')
+            if not client.service_is_ready():
+                self._asked.discard(node)  # ask again at the next call
                 return None
-            if not resp.values or not resp.values[0].string_value:
-                return None
+            future = client.call_async(GetParameters.Request(names=['output_dir']))
+            future.add_done_callback(partial(self._on_output_dir, node))
+        return self._output_dir.get(node)
+
+    def _on_output_dir(self, node: str, future: Any) -> None:
+        self._asked.discard(node)
+        resp = future.result()
+        if resp is not None and resp.values and resp.values[0].string_value:
             self._output_dir[node] = str(Path(resp.values[0].string_value).resolve())
-        return self._output_dir[node]
 
     def start_session(self, metadata: SessionMetadata) -> tuple[bool, str]:
         node = self.recorder()

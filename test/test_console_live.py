@@ -174,3 +174,53 @@ def test_the_page_in_a_headless_browser(live, tmp_path):
                if s['metadata']['subject_id'] == 'sub-08']
     assert session and session[0]['metadata']['attack_type'] == 'live'
     assert session[0]['metadata']['operator'] == 'bob'
+
+
+def _children(pid: int) -> set[int]:
+    out: set[int] = set()
+    for task in Path(f'/proc/{pid}/task').iterdir():
+        out |= {int(c) for c in (task / 'children').read_text().split()}
+    return out
+
+
+def test_the_console_starts_an_acquisition_when_none_runs_and_stops_it(tmp_path):
+    """`console` on a graph without a recorder (its own ROS domain): it starts the
+    acquisition as its child, attaches to it, and Ctrl-C stops both."""
+    import signal
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, 'ROS_DOMAIN_ID': str(int(os.environ['ROS_DOMAIN_ID']) % 100 + 101)}
+    proc = subprocess.Popen([sys.executable, '-m', 'stereofas_ros.nodes.console', '--port',
+                             str(port), '--output-dir', str(tmp_path / 'sessions'), '--fps',
+                             '2'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True)
+    try:
+        url = f'http://127.0.0.1:{port}'
+
+        def attached() -> bool:
+            try:
+                return http_json(url + '/api/state')[1]['output_dir'] == str(
+                    (tmp_path / 'sessions').resolve())
+            except OSError:
+                return False
+
+        assert wait_until(attached, 90.0, interval=0.5)
+        children = _children(proc.pid)
+        assert len(children) == 1
+        child = children.pop()
+        assert 'stereofas_ros.nodes.acquisition' in Path(f'/proc/{child}/cmdline').read_text()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=30)
+        assert proc.returncode == 0, out
+        assert 'starting the acquisition on the synthetic camera' in out
+        assert f'open http://127.0.0.1:{port}/' in out
+        assert not Path(f'/proc/{child}').exists()  # stopped (and reaped) with the console
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -316,6 +316,33 @@ def test_d435_like_upsampling_has_no_lattice_of_holes(tilt_deg, dist_mm):
     assert not np.any((a.depth_mm > 0) & ~grown)
 
 
+@pytest.mark.parametrize('rig_name,tilt_deg,dist_mm', [
+    ('d435', 30.0, 600.0), ('d435', 0.0, 120.0), ('d435', -40.0, 150.0),
+    ('paper', 20.0, 400.0), ('paper', 0.0, 110.0)])
+def test_footprints_search_only_as_far_as_this_frame_can_reach(monkeypatch, rig_name, tilt_deg,
+                                                               dist_mm):
+    """The footprint pass looks for candidates only as far from each hole as the frame's
+    nearest depth lets a footprint reach (1 px at face distances): the same output, bit for
+    bit, as searching the global reach, also close up (100-150 mm) where footprints grow."""
+    from stereofas_ros.align.holes import Footprints
+
+    if rig_name == 'd435':
+        ir, rgb, ext = d435_like()
+    else:
+        rig = default_rig()
+        ir, rgb, ext = rig.ir, rig.rgb, rig.T_rgb_from_ir
+    depth = np.rint(wall_depth(ir, tilt_deg, dist_mm)).astype(np.uint16)
+    depth[depth > 4000] = 0
+    depth[100:140, 200:260] = 0  # a hole in the data
+    local = DepthToColor(ir, rgb, ext).align(depth)
+    assert DepthToColor(ir, rgb, ext)._footprints._reach_at(depth.ravel()) >= 1
+    monkeypatch.setattr(Footprints, '_reach_at', lambda self, d: self.reach)
+    whole = DepthToColor(ir, rgb, ext).align(depth)
+    np.testing.assert_array_equal(local.depth_mm, whole.depth_mm)
+    np.testing.assert_array_equal(local.source_index, whole.source_index)
+    assert np.mean(local.depth_mm > 0) > 0.2
+
+
 def test_rgb_coarser_than_depth_needs_no_footprints():
     """RGB coarser than depth (f 520 vs 560, the module's nominal numbers): no footprint can
     reach beyond its direct hit, so the footprint pass is skipped and fill on / off give

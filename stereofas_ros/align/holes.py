@@ -44,6 +44,9 @@ class Footprints:
         # Which depth pixels' footprints can reach an RGB pixel centre other than their direct
         # hit (extent >= 0.5 px from the projected centre), and how far (reach, px).
         self.idx, self.table, half = self._footprint_pixels()
+        # Bounds of a footprint's corner offsets at depth d (mm): far + slope / d (see fill).
+        self._far_max = float(np.nanmax(np.abs(self.table[:4]), initial=0.0))
+        self._slope_max = float(np.nanmax(np.abs(self.table[4:]), initial=0.0))
         self.reach = int(math.ceil(min(half, _MAX_FOOTPRINT_HALF) + _FOOTPRINT_MARGIN + 0.5))
         self.pad = 2 * self.reach + 3  # footprint spans (<= 2 reach + 1) never leave the canvas
         self.wp, self.hp = rgb_model.width + 2 * self.pad, rgb_model.height + 2 * self.pad
@@ -117,10 +120,11 @@ class Footprints:
         if not hole.any():
             return
         hc, wc = self._rgb_shape
-        p, r = self.pad, self.reach
+        p = self.pad
         holes = self._holes
         holes[p:p + hc, p:p + wc] = hole  # the padding stays 0: never a target
-        near = cv2.dilate(holes, np.ones((2 * r + 1, 2 * r + 1), np.uint8)).ravel()
+        r_near = self._reach_at(d)
+        near = cv2.dilate(holes, np.ones((2 * r_near + 1, 2 * r_near + 1), np.uint8)).ravel()
         # invalid depth sits on the canvas' outer ring, never near a hole
         fp = self.idx
         pos = np.flatnonzero(near[pidx[fp]])
@@ -136,6 +140,18 @@ class Footprints:
             blocks = [pos[st:st + BLOCK] for st in range(0, pos.size, BLOCK)]
         for b in blocks:
             self._splat(b, d, targets, canvas, key)
+
+    def _reach_at(self, d: np.ndarray) -> int:
+        """How many cells from its own direct hit a footprint of this frame can cover.
+
+        A footprint covers the cell centres within its corners' offsets (at most
+        far_max + slope_max / d px from the projected centre, d the frame's nearest depth)
+        grown by the margin, and the projected centre lies within 0.5 px of its direct hit's
+        centre. At face distances this is 1 where the global reach (any depth >= 100 mm, and
+        the clipping) is 2: a 3x3 instead of a 5x5 neighbourhood of each hole to search."""
+        nearest = int(np.min(d, where=d > 0, initial=np.iinfo(np.uint16).max))
+        half = self._far_max + self._slope_max / max(nearest, 1)
+        return min(self.reach, math.floor(half + _FOOTPRINT_MARGIN + 0.5 + 1e-3))
 
     def _splat(self, pos: np.ndarray | slice, d: np.ndarray, targets: np.ndarray,
                canvas: np.ndarray, keys: np.ndarray) -> None:

@@ -1,11 +1,12 @@
 """rosbag2 (MCAP) recordings: writer, reader and playback, info, repair.
 
 Modules: ``typestore`` (types, QoS, hashes), ``writer`` (BagWriter) and ``mcapchunks`` (its
-zero-copy chunks), ``sequence`` (drop counting), ``reader`` (BagPlayback, summaries), ``info``
-(bag info), ``replay`` (clock, topic selection), ``layout`` (find/check a bag, recording
-locks), ``metadata_yaml`` (rosbag2 metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP
-records and summaries through the ``mcap`` library), ``rebuild`` (damaged MCAP -> complete
-one), ``sqlite`` (.db3 bags), ``repair`` (repair_bag).
+zero-copy chunks), ``queued_writer`` (a writer thread in front of it), ``sequence`` (drop
+counting), ``reader`` (BagPlayback, summaries), ``info`` (bag info), ``replay`` (clock, topic
+selection), ``layout`` (find/check a bag, recording locks), ``metadata_yaml`` (rosbag2
+metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP records and summaries through the
+``mcap`` library), ``rebuild`` (damaged MCAP -> complete one), ``sqlite`` (.db3 bags),
+``repair`` (repair_bag).
 """
 
 from stereofas_ros.bag.info import bag_info, rate_hz
@@ -52,6 +53,7 @@ from stereofas_ros.bag.metadata_yaml import (
     topic_entry,
     write_metadata_yaml,
 )
+from stereofas_ros.bag.queued_writer import MAX_QUEUED_BYTES, QueuedBagWriter
 from stereofas_ros.bag.reader import BagPlayback, BagTopic, read_bag_summary
 from stereofas_ros.bag.rebuild import CHUNK_TARGET_BYTES, rebuild_mcap
 from stereofas_ros.bag.repair import RepairReport, repair_bag
@@ -76,6 +78,8 @@ __all__ = [
     'BagPlayback',
     'BagTopic',
     'BagWriter',
+    'QueuedBagWriter',
+    'MAX_QUEUED_BYTES',
     'CHUNK_TARGET_BYTES',
     'ChannelInfo',
     'FLUSH_INTERVAL_S',

@@ -13,6 +13,7 @@ nodes stay, for graphs spread over hosts.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
@@ -26,7 +27,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
-from stereofas_ros.bag import BagWriter
+from stereofas_ros.bag import BagWriter, QueuedBagWriter
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
@@ -100,20 +101,21 @@ class _Frame:
 
 
 class _Recording:
-    """The session being recorded in this process: the bytes published, as they are."""
+    """The session being recorded in this process: the bytes published, as they are, written
+    by the bag's own thread (a stage never waits for the file)."""
 
-    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int]) -> None:
+    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int],
+                 on_error: Callable[[str, BaseException], None]) -> None:
         self.writer = writer
         self.bag = bag
+        self.queue = QueuedBagWriter(bag, on_error)
         self.folder = writer.folder
         self.drops_at_start = drops  # the stages' drop counts when the session started
 
     def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
-        if topic not in self.bag.topics:
-            qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
-                   else bag_qos('reliable'))
-            self.bag.add_topic(topic, msgtype, (qos,))
-        self.bag.write(topic, time.time_ns(), data)
+        qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
+               else bag_qos('reliable'))
+        self.queue.put(topic, msgtype, data, time.time_ns(), (qos,))
 
 
 def _output_group(topic: str) -> str:
@@ -195,9 +197,11 @@ class Acquisition(CameraDriver):
         if rec is not None:
             try:
                 rec.write(pub.topic_name, msgtype, data)
-            except (StereofasError, OSError) as exc:
-                self.get_logger().error(f'write failed on {pub.topic_name}: {exc}',
-                                        throttle_duration_sec=2.0)
+            except StereofasError as exc:  # stopped under us: the session is complete
+                self.get_logger().debug(f'not recorded on {pub.topic_name}: {exc}')
+
+    def _on_write_error(self, topic: str, exc: BaseException) -> None:
+        self.get_logger().error(f'write failed on {topic}: {exc}', throttle_duration_sec=2.0)
 
     def _raw_stage(self, f: _Frame) -> _Frame:
         h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
@@ -343,7 +347,7 @@ class Acquisition(CameraDriver):
                 self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = _Recording(writer, bag, self.stage_drops())
+        rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
         rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
@@ -355,6 +359,7 @@ class Acquisition(CameraDriver):
         if rec is None:
             return False, 'not recording'
         self.recording = None
+        rec.queue.close()  # everything the stages handed over is in the bag
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}

@@ -63,6 +63,7 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
             'rgb.height': rh, **{k: yaml.safe_load(v) for k, v in
                                  (p.split('=', 1) for p in args.param)}})
         probe = LatencyProbe(node, PROBED)
+        assert probe.wait_flowing(node, 300.0), f'no output from {graph} (logs in {logs})'
         spin_for(node, args.warm_up)
         folder = None
         if not args.no_record:

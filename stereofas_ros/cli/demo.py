@@ -22,6 +22,7 @@ PIPELINE_TOPICS = ['/camera/depth/image_raw', '/camera/aligned/depth/image_raw']
 PROBED = ['/camera/rgb/image_raw', '/camera/depth/image_raw', '/camera/aligned/rgbi/image_raw',
           '/camera/aligned/depth/image_raw']
 WARM_UP_S = 2.0
+START_TIMEOUT_S = 120.0  # the graph comes up (a pre-rendered loop is rendered first)
 
 
 def add_parser(sub) -> None:
@@ -98,6 +99,10 @@ def run(args) -> int:
     try:
         procs = start_graph(args, env, logs, node)
         probe = LatencyProbe(node, PROBED)
+        if not probe.wait_flowing(node, START_TIMEOUT_S):
+            missing = sorted(t for t, n in probe.seen.items() if not n)
+            raise StereofasError(f'expected every stream within {START_TIMEOUT_S:g} s, got'
+                                 f' none on {", ".join(missing)} (node logs in {logs})')
         spin_for(node, WARM_UP_S)
         ok, msg = trigger(node, '/camera/recorder/start', timeout=30.0)
         if not ok:

@@ -41,12 +41,27 @@ class LatencyProbe:
         self.samples: dict[str, list[tuple[int, int]]] = {t: [] for t in self.topics}
         qos = QoSProfile(depth=depth, reliability=ReliabilityPolicy.BEST_EFFORT)
         self.recording = False
+        self.seen = dict.fromkeys(self.topics, 0)
         for t in self.topics:
             node.create_subscription(Image, t, lambda raw, t=t: self._on(t, raw), qos, raw=True)
 
     def _on(self, topic: str, raw: bytes) -> None:
+        self.seen[topic] += 1
         if self.recording:
             self.samples[topic].append((time.time_ns(), header_stamp_ns(raw)))
+
+    def wait_flowing(self, node: Node, timeout_s: float) -> bool:
+        """Spin ``node`` until every topic has delivered a message (a source that prepares
+        for a while, e.g. a pre-rendered loop at full resolution, must not eat the warm-up);
+        False after ``timeout_s``."""
+        from stereofas_ros.ros.client import spin_for
+
+        end = time.monotonic() + timeout_s
+        while not all(self.seen.values()):
+            if time.monotonic() > end:
+                return False
+            spin_for(node, 0.2)
+        return True
 
     def start(self) -> None:
         for v in self.samples.values():

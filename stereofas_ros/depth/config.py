@@ -10,6 +10,9 @@ from stereofas_ros.errors import ConfigError
 PREFILTERS = ('normalize', 'none')
 """The values of :attr:`MatcherConfig.prefilter`."""
 
+BINOCULAR_METHODS = ('sgbm', 'speckle')
+"""The values of :attr:`MatcherConfig.binocular_method`."""
+
 
 @dataclass(frozen=True)
 class MatcherConfig:
@@ -40,6 +43,11 @@ class MatcherConfig:
     min_depth_m, max_depth_m: depth outside this range is invalid (0).
     subpixel: run the sub-pixel refinement (else the coarse disparity is returned).
     threads: worker threads (horizontal bands); 1 = none.
+    binocular_method: the matcher of binocular mode (two rectified views; monocular mode
+        always runs the speckle matcher): 'sgbm' (default: semi-global matching, see
+        :mod:`.binocular`; there ``block_size`` is SGBM's block, 5 recommended, and the
+        speckle filter runs at full resolution with the whole window) or 'speckle' (this
+        matcher with the right view as its reference).
     """
 
     block_size: int = 11
@@ -56,6 +64,7 @@ class MatcherConfig:
     max_depth_m: float = 6.0
     subpixel: bool = True
     threads: int = 1
+    binocular_method: str = 'sgbm'
 
     def validate(self) -> None:
         """Raise :class:`ConfigError` ("expected X, got Y") on any bad value."""
@@ -95,6 +104,9 @@ class MatcherConfig:
                 'expected 0 <= min_depth_m < max_depth_m, got'
                 f' {self.min_depth_m} and {self.max_depth_m}'
             )
+        if self.binocular_method not in BINOCULAR_METHODS:
+            raise ConfigError(f'expected binocular_method in {BINOCULAR_METHODS}, got'
+                              f' {self.binocular_method!r}')
         if not (isinstance(self.threads, int) and 1 <= self.threads <= 64):
             raise ConfigError(f'expected threads in [1, 64], got {self.threads}')
 

@@ -1,6 +1,6 @@
-"""Depth from the laser speckle image: the matcher (:func:`match_disparity`), monocular
-depth against the reference at z0 (:class:`SpeckleDepth`) and binocular depth from two
-rectified IR views (:class:`BinocularDepth`).
+"""Depth from the laser speckle image: the matcher (:func:`match_disparity`) and monocular
+depth against the reference at z0 (:class:`SpeckleDepth`). (Binocular depth from two
+rectified IR views is in :mod:`.binocular`; its ``'speckle'`` method runs this matcher.)
 
 Pure numpy + OpenCV: no rclpy, no ``*_msgs``.
 
@@ -68,13 +68,11 @@ from stereofas_ros.depth.filters import filter_half
 from stereofas_ros.depth.geometry import (
     check_geometry,
     depth_from_disparity,
-    depth_from_disparity_binocular,
     depth_to_mm,
 )
 from stereofas_ros.depth.prefilter import (
     REFERENCE_BLUR_PX,
     PreparedImage,
-    as_float_dn,
     check_image,
     prefilter_into,
     prepare_image,
@@ -253,37 +251,3 @@ class SpeckleDepth:
         z_full = cv2.pyrUp(z_mm, dstsize=(shape[1], shape[0]), dst=ws('pf_x', shape))  # free
         depth_mm = cv2.multiply(z_full, as_mask(valid), dtype=cv2.CV_16U)
         return DepthResult(depth_mm, None, valid, disparity_half=dh.copy())
-
-
-class BinocularDepth:
-    """Depth from two rectified IR views: ``z = f B / (d + doffs)``.
-
-    The config's disparity range applies to d (left u <-> right u - d); the default
-    binocular range is 0..127.
-    """
-
-    def __init__(self, fx: float | object, baseline_m: float, doffs: float = 0.0,
-                 config: MatcherConfig | None = None) -> None:
-        self.config = config or MatcherConfig(min_disparity=0, num_disparities=128)
-        self.config.validate()
-        self.fx = focal_of(fx)
-        depth_from_disparity_binocular(0.0, self.fx, baseline_m, doffs)  # validates
-        self.baseline_m = baseline_m
-        self.doffs = float(doffs)
-
-    def compute(self, left: np.ndarray, right: np.ndarray) -> DepthResult:
-        left_dn = as_float_dn(left, 'left image')
-        right_dn = as_float_dn(right, 'right image')
-        if left_dn.shape != right_dn.shape:
-            raise ImageFormatError(
-                f'expected left and right images of one size, got {left_dn.shape[::-1]} and'
-                f' {right_dn.shape[::-1]}'
-            )
-        disp, valid = match_disparity(left, prepare_image(right, self.config, 'right image'),
-                                      self.config)
-        z = depth_from_disparity_binocular(np.where(valid, disp, np.nan), self.fx,
-                                           self.baseline_m, self.doffs)
-        depth_mm = depth_to_mm(z, self.config.min_depth_m, self.config.max_depth_m)
-        valid &= depth_mm > 0
-        disp[~valid] = np.nan
-        return DepthResult(depth_mm, disp, valid)

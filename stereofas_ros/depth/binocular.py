@@ -18,7 +18,7 @@ The semi-global path (``'sgbm'``, the default):
    normalised views (mean and standard deviation over a Gaussian of sigma
    ``block_size / 2.5``, the window of the step too), kept where it lowers the windowed
    squared residual and moves the disparity by under half a pixel: SGBM's parabola is biased
-   towards whole pixels (on a generated slanted pair: 0.3 px RMS at d = 27.6, 0.07 after);
+   towards whole pixels (on a box at d = 27.6 px of a generated pair: 0.19 px RMS, 0.07 after);
 5. the speckle filter (``speckle_window`` px, ``speckle_range`` px; full resolution) and
    the disparity and [min_depth, max_depth] ranges.
 

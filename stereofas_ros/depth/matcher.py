@@ -68,7 +68,6 @@ from stereofas_ros.depth.filters import filter_half
 from stereofas_ros.depth.geometry import (
     check_geometry,
     depth_from_disparity,
-    depth_to_mm,
 )
 from stereofas_ros.depth.prefilter import (
     REFERENCE_BLUR_PX,

@@ -13,7 +13,9 @@ The semi-global path (``'sgbm'``, the default):
    ``uniqueness_ratio``; its own sub-pixel step (a parabola through the aggregated costs);
 3. the disparity of the right view too (the same matcher on the mirrored pair) and a
    left-right check: a left pixel is kept only where the right view's disparity at its match
-   agrees within ``lr_check`` px (occlusions and mismatches fail it);
+   agrees within ``lr_check`` px (occlusions and mismatches fail it; SGBM's own approximate
+   check, ``disp12MaxDiff``, costs half the time but keeps more wrong pixels: on Motorcycle
+   92 % dense with 8.4 % off by over 1 px, against 89 % and 6.7 %);
 4. sub-pixel refinement (``subpixel``): one Lucas-Kanade step along rows on the locally
    normalised views (mean and standard deviation over a Gaussian of sigma
    ``block_size / 2.5``, the window of the step too), kept where it lowers the windowed
@@ -24,8 +26,8 @@ The semi-global path (``'sgbm'``, the default):
 
 ``texture_threshold`` and ``max_residual`` are the speckle matcher's: semi-global
 aggregation carries the disparity across weakly textured regions, where the left-right check
-judges it (a 1 DN texture threshold removed 4 % of the Motorcycle pixels at a higher bad
-rate among them).
+judges it (a 1 DN texture threshold removed 4 % of the Motorcycle pixels and did not lower
+the bad rate of the rest).
 
 Pure numpy + OpenCV: no rclpy, no ``*_msgs``.
 """

@@ -40,7 +40,7 @@ import numpy as np
 from stereofas_ros.depth.config import MatcherConfig
 from stereofas_ros.depth.geometry import depth_from_disparity_binocular, depth_to_mm
 from stereofas_ros.depth.matcher import DepthResult, focal_of, match_disparity
-from stereofas_ros.depth.prefilter import as_float_dn, check_image, prepare_image
+from stereofas_ros.depth.prefilter import check_image, prepare_image
 from stereofas_ros.errors import ImageFormatError
 
 _PREFILTER_CAP = 63  # SGBM's clip of its x-derivative prefilter (its largest)
@@ -48,6 +48,18 @@ _MAX_STEP_PX = 0.5  # the refinement may move SGBM's disparity by less than this
 _INVALID = -32768  # int16 marker of an invalid disparity (x 16) for cv2.filterSpeckles
 _WINDOW_PER_BLOCK = 2.5  # block size / the refinement's Gaussian sigma (5 px -> 2 px)
 _NORM_EPS = 4.0  # DN^2 added to the local variance of the refinement's normalisation
+
+
+def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The two views as arrays, checked to be (H, W) uint8 / uint16 of one size
+    (:class:`ImageFormatError`)."""
+    left = check_image(left, 'left image')
+    right = check_image(right, 'right image')
+    if left.shape != right.shape:
+        raise ImageFormatError(
+            f'expected left and right images of one size, got {left.shape[::-1]} and'
+            f' {right.shape[::-1]}')
+    return left, right
 
 
 def sgbm_matcher(config: MatcherConfig) -> cv2.StereoSGBM:
@@ -150,12 +162,7 @@ def sgbm_disparity(left: np.ndarray, right: np.ndarray, config: MatcherConfig | 
     """
     config = config or MatcherConfig(block_size=5, min_disparity=0, num_disparities=128)
     config.validate()
-    left = check_image(left, 'left image')
-    right = check_image(right, 'right image')
-    if left.shape != right.shape:
-        raise ImageFormatError(
-            f'expected left and right images of one size, got {left.shape[::-1]} and'
-            f' {right.shape[::-1]}')
+    left, right = check_pair(left, right)
     h, w = left.shape
     if h < config.block_size or w <= config.num_disparities + config.block_size:
         raise ImageFormatError(
@@ -202,12 +209,7 @@ class BinocularDepth:
         """(disparity float32 px, NaN where invalid; valid bool) of a rectified pair."""
         if self.config.binocular_method == 'sgbm':
             return sgbm_disparity(left, right, self.config)
-        left_dn = as_float_dn(left, 'left image')
-        right_dn = as_float_dn(right, 'right image')
-        if left_dn.shape != right_dn.shape:
-            raise ImageFormatError(
-                f'expected left and right images of one size, got {left_dn.shape[::-1]} and'
-                f' {right_dn.shape[::-1]}')
+        left, right = check_pair(left, right)
         return match_disparity(left, prepare_image(right, self.config, 'right image'),
                                self.config)
 

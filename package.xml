@@ -28,6 +28,7 @@
   <test_depend>python3-pytest-timeout</test_depend>
   <test_depend>python3-hypothesis</test_depend>
   <test_depend>python3-catkin-pkg-modules</test_depend>
+  <test_depend>python3-skimage</test_depend>
   <test_depend>mcap-ros2-support</test_depend>
   <test_depend>builtin_interfaces</test_depend>
   <!-- test_package.py pip-installs a copy into a prefix (no build isolation). -->

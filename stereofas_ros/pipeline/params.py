@@ -52,6 +52,7 @@ DESCRIPTIONS: dict[str, str] = {
     'speckle_window': 'regions smaller than this (px) that stand out are invalid (0: off)',
     'speckle_range': 'disparity step (px) that makes a region stand out',
     'lr_check': 'left-right (projector shadow) tolerance, px (-1: off)',
+    'binocular_method': 'binocular matcher: sgbm (semi-global, both views checked) or speckle',
     'max_residual': 'largest accepted normalised matching residual (0..4)',
     'prefilter': 'normalize (local mean/std) or none',
     'min_depth_m': 'depth below this is invalid, m',

@@ -1,6 +1,8 @@
-"""Frame sources behind the camera driver: the synthetic camera, OpenCV devices."""
+"""Frame sources behind the camera driver: the synthetic camera, OpenCV devices and files,
+Orbbec modules and recordings (``sources.orbbec``)."""
 
-from stereofas_ros.sources.base import Capture, FrameSource
+from stereofas_ros.sources.base import Capture, DeviceCalibration, FrameSource
+from stereofas_ros.sources.clock import DeviceClock
 from stereofas_ros.sources.exposure import SPECKLE_GAIN
 from stereofas_ros.sources.face import (
     FACE_HALF_H,
@@ -21,6 +23,7 @@ from stereofas_ros.sources.materials import (
     MaterialOptics,
 )
 from stereofas_ros.sources.opencv import OpenCVSource
+from stereofas_ros.sources.orbbec import INSTALL_HINT, PLAYBACK_LASER, OrbbecConfig, OrbbecSource
 from stereofas_ros.sources.patterns import PATTERN_DIR, load_pattern
 from stereofas_ros.sources.synthetic import SyntheticCamera, SyntheticSource
 from stereofas_ros.sources.synthetic_config import SceneKind, SyntheticConfig
@@ -30,14 +33,20 @@ __all__ = [
     'BACKGROUND_NIR',
     'BACKGROUND_RGB',
     'Capture',
+    'DeviceCalibration',
+    'DeviceClock',
     'FACE_HALF_H',
     'FACE_HALF_W',
     'FrameSource',
     'HEAD_DEPTH',
+    'INSTALL_HINT',
     'MATERIALS',
     'Material',
     'MaterialOptics',
     'OpenCVSource',
+    'OrbbecConfig',
+    'OrbbecSource',
+    'PLAYBACK_LASER',
     'PATTERN_DIR',
     'SPECKLE_GAIN',
     'SceneKind',

@@ -6,7 +6,7 @@
 # (qos.*, sub_qos.*) differ per node and are left at each node's default (REP 2003).
 /**:
   ros__parameters:
-    source: synthetic                 # synthetic | opencv (read-only)
+    source: synthetic                 # synthetic | opencv | orbbec (read-only)
     fps: 30.0                         # capture rate (Hz)
     rgb.width: 640
     rgb.height: 480
@@ -32,5 +32,11 @@
     synthetic.board_spacing_m: 0.03
     opencv.rgb_device: '0'            # source opencv: colour device index or path
     opencv.ir_device: '1'             # source opencv: IR device index or path
+    depth.source: software            # software (speckle matcher) | device (source orbbec)
+    orbbec.playback_file: ''          # source orbbec: an SDK recording (.bag); empty: live
+    orbbec.serial: ''                 # source orbbec: device serial; empty: the first one
+    orbbec.rate: 1.0                  # source orbbec: playback rate
+    orbbec.loop: false                # source orbbec: play the recording again at its end
+    orbbec.extensions_dir: ''         # source orbbec: SDK extensions; empty: none loaded
     diagnostics.period_s: 1.0
     diagnostics.latency_budget_ms: 100.0

@@ -137,8 +137,9 @@ class Acquisition(CameraDriver):
             cv2.setNumThreads(int(self.p['opencv_threads']))
         self.add_on_set_parameters_callback(self._on_set_own_parameters)
         qos = self.pub_img['rgb'].qos_profile
-        self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
-        self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
+        if self.pub_depth is None:  # the driver made them for the device's depth
+            self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
+            self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
         self.pub_aligned = {n: self.create_publisher(Image, f'aligned/{n}/image_raw', qos)
                             for n in ('depth', 'ir', 'rgbi')}
         self.pub_aligned_info = self.create_publisher(CameraInfo, 'aligned/camera_info', qos)
@@ -184,10 +185,11 @@ class Acquisition(CameraDriver):
     def _publish(self, cap: Any, stamp: int) -> None:
         """The driver's capture: hand it to the stages (the timer returns at once)."""
         enc = self.p['ir.encoding']
+        device_depth = cap.depth_mm if self.p['depth.source'] == 'device' else None
         self.stages.submit(_Frame(stamp, cap.rgb, ir_pixels(cap.ir, enc),
                                   ir_pixels(cap.speckle, enc), enc, self.models['rgb'],
                                   self.models['ir'], self.p['rgb.frame_id'],
-                                  self.p['ir.frame_id']))
+                                  self.p['ir.frame_id'], device_depth))
 
     def _send(self, pub: Any, msgtype: str, data: bytes) -> None:
         pub.publish(data)
@@ -216,6 +218,9 @@ class Acquisition(CameraDriver):
         return f
 
     def _depth_stage(self, f: _Frame) -> _Frame:
+        if f.depth_mm is not None:  # the module's own depth (depth.source: device)
+            self._publish_depth(f)
+            return f
         stage = self.depth_stage
         h, w = f.speckle.shape[:2]
         if stage is None or stage.reference is None or stage.reference.shape != (h, w):
@@ -226,13 +231,17 @@ class Acquisition(CameraDriver):
             stage = self.depth_stage = DepthStage(self.projector, ref, self.matcher_config())
         with self.diag.stage('depth', stream='depth/image_raw'):
             f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
+        self._publish_depth(f)
+        return f
+
+    def _publish_depth(self, f: _Frame) -> None:
+        assert f.depth_mm is not None
         h_ir = make_header(f.stamp, f.ir_frame)
         self._send(self.pub_depth, IMAGE, image_message(f.depth_mm, DEPTH_ENCODING, h_ir))
         self._send(self.pub_depth_info, CAMERA_INFO, camera_info_message(f.ir_model, h_ir))
         self.diag_depth.tick(f.stamp)
         self.diag_aligned.tick_input()
         self.published['depth'] += 1
-        return f
 
     def _align_stage(self, f: _Frame) -> None:
         assert f.depth_mm is not None
@@ -335,12 +344,20 @@ class Acquisition(CameraDriver):
         return {'depth': {**vars(self.matcher_config())},
                 'align': {**vars(stage_from_params(AlignParams, self.p))}}
 
+    def _describe_session(self, writer: SessionWriter) -> None:
+        writer.set_pipeline(self.pipeline_params(),
+                            f'the acquisition node {self.get_fully_qualified_name()}')
+        # which frames and which depth: the matcher's parameters above apply only to
+        # software depth (the module's own depth is what the device computed)
+        writer.update(source={'kind': self.p['source'], 'depth': self.p['depth.source'],
+                              **({'playback_file': self.p['orbbec.playback_file']}
+                                 if self.p['orbbec.playback_file'] else {})})
+
     def start(self) -> tuple[bool, str]:
         if self.recording is not None:
             return False, f'already recording into {self.recording.folder}'
         try:
-            writer, bag = open_session(self.p, lambda w: w.set_pipeline(
-                self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
+            writer, bag = open_session(self.p, self._describe_session)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
         rec = _Recording(writer, bag, self.stage_drops())

@@ -1,7 +1,9 @@
 """camera_driver: RGB, 960 nm IR and speckle images with one stamp per capture.
 
 Publishes (relative to the node namespace, default ``/camera``) ``rgb/``, ``ir/`` and
-``speckle/`` ``image_raw`` + ``camera_info``, and ``extrinsics/ir_to_rgb`` (latched). Serves
+``speckle/`` ``image_raw`` + ``camera_info``, and ``extrinsics/ir_to_rgb`` (latched); with
+``depth.source: device`` also the module's own depth on ``depth/image_raw`` (16UC1 mm) +
+``depth/camera_info`` (source orbbec). Serves
 ``rgb/set_camera_info`` and ``ir/set_camera_info``, which validate the request, write the
 camera's YAML atomically (the previous file kept as ``.bak``) and apply from the next frame.
 A request without R (all zeros, as a monocular calibration may send) stores R = identity, as
@@ -21,6 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
 from sensor_msgs.srv import SetCameraInfo
+from std_srvs.srv import SetBool
 
 from stereofas_ros.camera import (
     IDENTITY9,
@@ -30,7 +33,8 @@ from stereofas_ros.camera import (
     load_rig,
     save_camera_model,
 )
-from stereofas_ros.errors import CalibrationError, StereofasError
+from stereofas_ros.contract import DEPTH_ENCODING
+from stereofas_ros.errors import CalibrationError, ConfigError, DeviceError, StereofasError
 from stereofas_ros.pipeline import ir_pixels
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
@@ -38,21 +42,25 @@ from stereofas_ros.ros.conversions import (
     numpy_to_image,
     transform_from_extrinsics,
 )
+from stereofas_ros.ros.device_sources import DEVICE_SPECS, device_rig, open_orbbec
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.sources import (
     Capture,
+    DeviceClock,
     FrameSource,
     Material,
     OpenCVSource,
+    OrbbecSource,
     SceneKind,
     SyntheticConfig,
     SyntheticSource,
 )
+from stereofas_ros.sources.orbbec import import_sdk
 
 STREAMS = ('rgb', 'ir')
-SOURCES = ('synthetic', 'opencv')
+SOURCES = ('synthetic', 'opencv', 'orbbec')
 
 
 def _path_check(value: str) -> str | None:
@@ -103,6 +111,7 @@ SPECS = [
           range=(0.001, 1.0)),
     Param('opencv.rgb_device', '0', 'colour device index or path', read_only=True),
     Param('opencv.ir_device', '1', 'IR device index or path', read_only=True),
+    *DEVICE_SPECS,
     *qos_params('qos', 'reliable'),
     *diagnostics_params(),
 ]
@@ -133,10 +142,20 @@ class CameraDriver(Node):
         super().__init__(self.NAME, **kwargs)
         self.p = declare(self, [*SPECS, *self.EXTRA_SPECS])
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self.p['depth.source'] == 'device' and self.p['source'] != 'orbbec':
+            raise ConfigError(f"expected source 'orbbec' with depth.source 'device' (the"
+                              f" module's own depth), got source {self.p['source']!r}")
         self._sizes = {'rgb': (self.p['rgb.width'], self.p['rgb.height']),
                        'ir': (self.p['ir.width'], self.p['ir.height'])}
+        # None while no source is open (opening failed, or a reopen after a live change
+        # failed): source_error says why, and every tick reports it.
+        self.source: FrameSource | None = None
+        self.source_error = ''
+        self.device_clock: DeviceClock | None = None
         rig_dir = self.p['calibration.rig_dir'] or str(default_rig_dir())
         rig = load_rig(rig_dir).at_resolution(self._sizes['ir'], self._sizes['rgb'])
+        if self.p['source'] == 'orbbec':
+            rig = self._open_device(rig)
         self._info_paths = {s: (_url_to_path(self.p[f'{s}.camera_info_url'])
                                 if self.p[f'{s}.camera_info_url']
                                 else default_info_path(self.p['camera_name'], s))
@@ -149,10 +168,8 @@ class CameraDriver(Node):
         # Synthetic head-motion time of frame 0; moved on an fps change so that the motion
         # stays continuous (frame i is at motion_offset_s + i / fps).
         self.motion_offset_s = 0.0
-        # None while no source is open (a reopen after a live change failed): source_error
-        # says why, and every tick reports it until a parameter change reopens one.
-        self.source: FrameSource | None = self._make_source()
-        self.source_error = ''
+        if self.p['source'] != 'orbbec':
+            self.source = self._make_source()
         self.index = 0
         self.errors = 0
         qos = make_qos(self.p['qos.reliability'], self.p['qos.depth'])
@@ -163,6 +180,12 @@ class CameraDriver(Node):
         latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', latched)
+        self.pub_depth = self.pub_depth_info = None
+        if self.p['depth.source'] == 'device':
+            self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
+            self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
+        if self.p['source'] == 'orbbec':
+            self.create_service(SetBool, 'laser/set', self._on_set_laser)
         for s in STREAMS:
             self.create_service(SetCameraInfo, f'{s}/set_camera_info',
                                 partial(self._on_set_camera_info, s))
@@ -212,7 +235,28 @@ class CameraDriver(Node):
             board_spacing_m=float(self.p['synthetic.board_spacing_m']),
         )
 
+    def _open_device(self, rig):
+        """Open the Orbbec source first (its sizes and factory calibration; the rig's
+        calibration only with calibration.rig_dir). One that cannot be opened leaves the node
+        running without a source, saying why."""
+        import_sdk()  # without the SDK the node cannot start: one line says how to install it
+        try:
+            self.source = self._make_source()
+        except DeviceError as exc:
+            self.source_error = str(exc)
+            self.get_logger().error(f'no orbbec source: {exc}')
+            return rig
+        assert isinstance(self.source, OrbbecSource)
+        rig, notes = device_rig(self.source, rig, factory=not self.p['calibration.rig_dir'])
+        self._sizes = self.source.sizes()
+        for note in notes:
+            self.get_logger().warning(note)
+        return rig
+
     def _make_source(self) -> FrameSource:
+        if self.p['source'] == 'orbbec':
+            source, self.device_clock = open_orbbec(self.p, self._sizes)
+            return source
         if self.p['source'] == 'opencv':
             return OpenCVSource(self.p['opencv.rgb_device'], self.p['opencv.ir_device'],
                                 self._sizes['rgb'], self._sizes['ir'], self.p['fps'])
@@ -241,6 +285,8 @@ class CameraDriver(Node):
             self.get_logger().error(f'no frame: {exc}', throttle_duration_sec=2.0)
             return
         stamp = self.get_clock().now().nanoseconds
+        if cap.device_time_ns is not None and self.device_clock is not None:
+            stamp = self.device_clock.stamp(cap.device_time_ns, stamp)
         self.index += 1
         self._publish(cap, stamp)
 
@@ -260,6 +306,21 @@ class CameraDriver(Node):
             self.pub_info[s].publish(infos['ir' if s == 'speckle' else s])
             self.pub_img[s].publish(images[s])
             self.diag_out[s].tick(stamp)
+        if self.pub_depth is not None and cap.depth_mm is not None:
+            # the module's depth is registered to its IR sensor: the IR model and frame
+            self.pub_depth_info.publish(infos['ir'])
+            self.pub_depth.publish(numpy_to_image(cap.depth_mm, DEPTH_ENCODING, stamp=stamp,
+                                                  frame_id=frames['ir']))
+
+    def _on_set_laser(self, req, resp):
+        source = self.source
+        reason = ('no source is open' if source is None
+                  else source.set_laser(bool(req.data)))  # type: ignore[attr-defined]
+        resp.success = not reason
+        resp.message = (f'laser/set refused: {reason}' if reason
+                        else f'laser {"on" if req.data else "off"}')
+        (self.get_logger().info if resp.success else self.get_logger().warning)(resp.message)
+        return resp
 
     def _on_set_camera_info(self, stream: str, req, resp):
         try:
@@ -294,7 +355,8 @@ class CameraDriver(Node):
             result.reason = 'synthetic.* parameters apply to the synthetic source only'
             return result
         new = {**self.p, **changed}
-        if any(k in changed for k in LIVE_SYNTHETIC) or 'fps' in changed:
+        if any(k in changed for k in LIVE_SYNTHETIC) or (
+                'fps' in changed and self.p['source'] != 'orbbec'):  # orbbec: the device paces
             reason = self._reopen_source(new)
             if reason:
                 result.successful = False

@@ -21,6 +21,7 @@ from stereofas_ros.sources.orbbec.calibration import camera_model, extrinsics_fr
 from stereofas_ros.sources.orbbec.convert import colour_image, depth_image, ir_image
 from stereofas_ros.sources.orbbec.sdk import SdkContext, open_context
 
+DRAIN_MS = 100  # how long the queue of a finished playback is waited on
 PLAYBACK_LASER = ('a recording plays the laser as it was recorded; laser control needs a'
                   ' live device')
 
@@ -168,16 +169,18 @@ class OrbbecSource:
 
     def _frameset(self) -> Any:
         for _ in range(2):  # a second try after a loop restart
-            if self._ended():
-                if not self.config.loop:
-                    raise DeviceError(f'expected more frames, got the end of the {self._what()}')
-                self.pipe.stop()
-                self.pipe.start(self.sdk_config)
-            fs = self.pipe.wait_for_frames(int(self.config.timeout_ms))
+            # The player stops once it has read the file; its last framesets may still be
+            # queued: drain them with a short wait before calling it the end.
+            ended = self._ended()
+            fs = self.pipe.wait_for_frames(DRAIN_MS if ended else int(self.config.timeout_ms))
             if fs is not None:
                 return fs
-            if not self._ended():
+            if not (ended or self._ended()):
                 break
+            if not self.config.loop:
+                raise DeviceError(f'expected more frames, got the end of the {self._what()}')
+            self.pipe.stop()
+            self.pipe.start(self.sdk_config)
         raise DeviceError(f'expected a frameset within {self.config.timeout_ms} ms from the'
                           f' {self._what()}, got none')
 

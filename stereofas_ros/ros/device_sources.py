@@ -1,0 +1,58 @@
+"""The camera driver's device sources: their parameters and how they are opened.
+
+``source: orbbec`` opens an Orbbec module or recording (``sources.orbbec``); its streams'
+sizes and factory calibration are known only once it is open, so the driver opens it before
+it builds its camera models. ``depth.source: device`` publishes the module's own depth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+from stereofas_ros.camera import Rig
+from stereofas_ros.ros.params import Param
+from stereofas_ros.sources import DeviceClock, OrbbecConfig, OrbbecSource
+
+DEPTH_SOURCES = ('software', 'device')
+DEVICE_SPECS = [
+    Param('depth.source', 'software', "depth/image_raw from 'software' (speckle_depth, or the"
+          " acquisition's matcher, on the speckle image) or 'device' (the module's own depth:"
+          ' source orbbec)', read_only=True, choices=DEPTH_SOURCES),
+    Param('orbbec.playback_file', '', 'an Orbbec SDK recording (.bag) to play instead of a live'
+          ' device', read_only=True),
+    Param('orbbec.serial', '', 'serial number of the Orbbec device; empty: the first one',
+          read_only=True),
+    Param('orbbec.rate', 1.0, 'playback rate of orbbec.playback_file (1: as recorded)',
+          read_only=True, range=(0.1, 16.0)),
+    Param('orbbec.loop', False, 'play orbbec.playback_file again from its start at its end',
+          read_only=True),
+    Param('orbbec.extensions_dir', '', "the SDK's extension libraries (proprietary, licensed"
+          ' with Orbbec hardware only); empty: none is loaded', read_only=True),
+]
+
+
+def open_orbbec(p: Mapping[str, Any], sizes: Mapping[str, tuple[int, int]]
+                ) -> tuple[OrbbecSource, DeviceClock]:
+    """The source the parameters ``p`` name, and the clock that maps its timestamps (a
+    playback's device time runs ``orbbec.rate`` times faster). Raises DeviceError."""
+    playback = p['orbbec.playback_file']
+    source = OrbbecSource(OrbbecConfig(
+        playback_file=playback, serial=p['orbbec.serial'], rate=float(p['orbbec.rate']),
+        loop=bool(p['orbbec.loop']), depth=p['depth.source'] == 'device',
+        extensions_dir=p['orbbec.extensions_dir'], rgb_size=sizes['rgb'],
+        ir_size=sizes['ir'], fps=int(round(p['fps']))))
+    return source, DeviceClock(rate=float(p['orbbec.rate']) if playback else 1.0)
+
+
+def device_rig(source: OrbbecSource, rig: Rig, factory: bool) -> tuple[Rig, tuple[str, ...]]:
+    """The rig at the device's stream sizes; with ``factory`` the device's own calibration
+    (cameras and T_rgb_from_ir; the projector stays the rig's). Returns the notes of what the
+    factory calibration had that the models drop."""
+    sizes = source.sizes()
+    rig = rig.at_resolution(sizes['ir'], sizes['rgb'])
+    if not factory:
+        return rig, ()
+    cal = source.calibration()
+    return replace(rig, rgb=cal.rgb, ir=cal.ir, T_rgb_from_ir=cal.T_rgb_from_ir), cal.notes

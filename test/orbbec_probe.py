@@ -45,7 +45,8 @@ def probe_source(bag: str, rate: float, depth: bool) -> dict:
     laser = src.set_laser(True)
     src.close()
     return {'sizes': src_sizes(cal), 'rgb': model(cal.rgb), 'ir': model(cal.ir),
-            'R': list(cal.T_rgb_from_ir.rotation), 't': list(cal.T_rgb_from_ir.translation),
+            'R': cal.T_rgb_from_ir and list(cal.T_rgb_from_ir.rotation),
+            't': cal.T_rgb_from_ir and list(cal.T_rgb_from_ir.translation),
             'notes': list(cal.notes), 'captures': caps, 'end': end, 'laser': laser}
 
 

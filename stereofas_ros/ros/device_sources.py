@@ -55,4 +55,5 @@ def device_rig(source: OrbbecSource, rig: Rig, factory: bool) -> tuple[Rig, tupl
     if not factory:
         return rig, ()
     cal = source.calibration()
-    return replace(rig, rgb=cal.rgb, ir=cal.ir, T_rgb_from_ir=cal.T_rgb_from_ir), cal.notes
+    return replace(rig, rgb=cal.rgb, ir=cal.ir,
+                   T_rgb_from_ir=cal.T_rgb_from_ir or rig.T_rgb_from_ir), cal.notes

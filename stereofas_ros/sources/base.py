@@ -35,11 +35,11 @@ class Capture:
 @dataclass(frozen=True)
 class DeviceCalibration:
     """A device's factory calibration; ``notes`` say what did not fit the models (dropped
-    coefficients), one line each."""
+    coefficients) or is missing (T_rgb_from_ir None), one line each."""
 
     rgb: CameraModel
     ir: CameraModel
-    T_rgb_from_ir: Extrinsics
+    T_rgb_from_ir: Extrinsics | None
     notes: tuple[str, ...] = ()
 
 

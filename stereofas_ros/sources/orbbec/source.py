@@ -139,10 +139,31 @@ class OrbbecSource:
                 name)
             if note:
                 notes.append(note)
-        ext = self.profiles['ir'].get_extrinsic_to(self.profiles['rgb'])
-        return DeviceCalibration(models['rgb'], models['ir'],
+        ext = self._extrinsic()
+        if ext is None:
+            notes.append('the device gives no IR-to-colour extrinsic: the rig\'s is used')
+        return DeviceCalibration(models['rgb'], models['ir'], None if ext is None else
                                  extrinsics_from_mm(ext.rot.ravel(), ext.transform.ravel()),
                                  tuple(notes))
+
+    def _extrinsic(self) -> Any:
+        """IR -> colour; the SDK binds IR to the depth sensor's extrinsic, which it finds
+        only through a depth profile: the one in use, else the depth sensor's default."""
+        assert self._ctx is not None
+        candidates = [self.profiles['ir'], self.profiles.get('depth')]
+        try:
+            candidates.append(self.pipe.get_stream_profile_list(
+                self._ctx.sdk.OBSensorType.DEPTH_SENSOR).get_default_video_stream_profile())
+        except Exception:  # the SDK's OBError: no depth sensor
+            pass
+        for prof in candidates:
+            if prof is None:
+                continue
+            try:
+                return prof.get_extrinsic_to(self.profiles['rgb'])
+            except Exception:  # the SDK's OBError: no path between the two
+                continue
+        return None
 
     def set_laser(self, on: bool) -> str:
         """Switch the laser projector; '' when done, else why not."""

@@ -8,7 +8,6 @@ one in the tests) and prints one JSON line of what it saw.
 from __future__ import annotations
 
 import json
-import os
 import sys
 import threading
 import time
@@ -16,7 +15,9 @@ from pathlib import Path
 
 
 def interfaces() -> list[str]:
-    return sorted([l.split(':')[0].strip() for l in open('/proc/self/net/dev').readlines()[2:]])
+    """This network namespace's interfaces (/sys/class/net would show the host's)."""
+    lines = Path('/proc/self/net/dev').read_text().splitlines()[2:]
+    return sorted(line.split(':')[0].strip() for line in lines)
 
 
 def probe_source(bag: str, rate: float, depth: bool) -> dict:
@@ -38,7 +39,7 @@ def probe_source(bag: str, rate: float, depth: bool) -> dict:
         caps.append({'t': c.device_time_ns, 'ir00': int(c.ir[0, 0]),
                      'ir_dtype': str(c.ir.dtype), 'ir_max': int(c.ir.max()),
                      'ir_shape': list(c.ir.shape), 'rgb_shape': list(c.rgb.shape),
-                     'rgb00': [int(v) for v in c.rgb[0, 0]], 'rgb01': [int(v) for v in c.rgb[0, 1]],
+                     'rgb00': [int(v) for v in c.rgb[0, 0]],
                      'speckle_is_ir': bool((c.speckle == c.ir).all()),
                      'depth': None if c.depth_mm is None else sorted(
                          {int(v) for v in c.depth_mm.ravel()})})

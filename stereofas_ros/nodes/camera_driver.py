@@ -306,7 +306,8 @@ class CameraDriver(Node):
             self.pub_info[s].publish(infos['ir' if s == 'speckle' else s])
             self.pub_img[s].publish(images[s])
             self.diag_out[s].tick(stamp)
-        if self.pub_depth is not None and cap.depth_mm is not None:
+        if self.pub_depth is not None and self.pub_depth_info is not None \
+                and cap.depth_mm is not None:
             # the module's depth is registered to its IR sensor: the IR model and frame
             self.pub_depth_info.publish(infos['ir'])
             self.pub_depth.publish(numpy_to_image(cap.depth_mm, DEPTH_ENCODING, stamp=stamp,

@@ -91,7 +91,7 @@ def open_context(extensions_dir: str = '') -> SdkContext:
     (base / 'extensions').mkdir()
     (base / 'log').mkdir()
     config = base / 'OrbbecSDKConfig.xml'
-    template = Path(sdk.__file__).parent / 'config' / 'OrbbecSDKConfig.xml'
+    template = Path(str(sdk.__file__)).parent / 'config' / 'OrbbecSDKConfig.xml'
     config.write_text(safe_config(template, base / 'log'))
     ctx = sdk.Context
     level = sdk.OBLogLevel

@@ -141,7 +141,7 @@ class OrbbecSource:
                 notes.append(note)
         ext = self._extrinsic()
         if ext is None:
-            notes.append('the device gives no IR-to-colour extrinsic: the rig\'s is used')
+            notes.append("the device gives no IR-to-colour extrinsic: the rig's is used")
         return DeviceCalibration(models['rgb'], models['ir'], None if ext is None else
                                  extrinsics_from_mm(ext.rot.ravel(), ext.transform.ravel()),
                                  tuple(notes))

@@ -5,17 +5,22 @@ PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.stamp
-REQS := requirements/base.txt requirements/ros.txt requirements/test.txt requirements/constraints.txt
+REQS := requirements/base.txt requirements/ros.txt requirements/test.txt requirements/orbbec.txt \
+	requirements/constraints.txt
 
 .PHONY: demo test lint bench venv clean
 
 venv: $(STAMP)
 
+# The Orbbec SDK goes in without its declared dependencies (requirements/orbbec.txt says why);
+# where no wheel exists for the platform, source: orbbec is unavailable and its tests skip.
 $(STAMP): $(REQS) setup.py package.xml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip==26.3
 	$(PY) -m pip install --quiet -c requirements/constraints.txt setuptools==80.9.0 \
 		-r requirements/base.txt -r requirements/ros.txt -r requirements/test.txt
+	$(PY) -m pip install --quiet --no-deps -c requirements/constraints.txt \
+		-r requirements/orbbec.txt || echo 'pyorbbecsdk2 not installed: source orbbec unavailable'
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	touch $(STAMP)
 

@@ -43,6 +43,9 @@ setup(
         # rosdep keys of the same list.
         'test': ['pytest', 'pytest-timeout', 'hypothesis', 'mcap-ros2-support', 'catkin-pkg',
                  'import-linter'],
+        # The Orbbec SDK v2 wheel for source: orbbec. Install it with --no-deps
+        # (requirements/orbbec.txt): its declared dependencies pin numpy<2.
+        'orbbec': ['pyorbbecsdk2==2.1.2'],
         # ROS 2 "kilted" from PyPI wheels, for machines without a system ROS 2.
         'ros': [
             'ros-rclpy', 'ros-sensor-msgs', 'ros-std-srvs', 'ros-geometry-msgs',

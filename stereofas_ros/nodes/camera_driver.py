@@ -42,7 +42,12 @@ from stereofas_ros.ros.conversions import (
     numpy_to_image,
     transform_from_extrinsics,
 )
-from stereofas_ros.ros.device_sources import DEVICE_SPECS, device_rig, open_orbbec
+from stereofas_ros.ros.device_sources import (
+    DEVICE_SPECS,
+    device_rig,
+    open_opencv,
+    open_orbbec,
+)
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
@@ -51,7 +56,6 @@ from stereofas_ros.sources import (
     DeviceClock,
     FrameSource,
     Material,
-    OpenCVSource,
     OrbbecSource,
     SceneKind,
     SyntheticConfig,
@@ -109,8 +113,6 @@ SPECS = [
           range=(2, 50)),
     Param('synthetic.board_spacing_m', 0.03, "scene 'board': spacing (m)", read_only=True,
           range=(0.001, 1.0)),
-    Param('opencv.rgb_device', '0', 'colour device index or path', read_only=True),
-    Param('opencv.ir_device', '1', 'IR device index or path', read_only=True),
     *DEVICE_SPECS,
     *qos_params('qos', 'reliable'),
     *diagnostics_params(),
@@ -258,8 +260,9 @@ class CameraDriver(Node):
             source, self.device_clock = open_orbbec(self.p, self._sizes)
             return source
         if self.p['source'] == 'opencv':
-            return OpenCVSource(self.p['opencv.rgb_device'], self.p['opencv.ir_device'],
-                                self._sizes['rgb'], self._sizes['ir'], self.p['fps'])
+            cv_source, self.device_clock = open_opencv(self.p, self._sizes,
+                                                       self.get_logger().warning)
+            return cv_source
         return SyntheticSource(self.rig, self._synthetic_config(),
                                int(self.p['synthetic.loop_frames']))
 

@@ -1,5 +1,8 @@
 """The camera driver's device sources: their parameters and how they are opened.
 
+``source: opencv`` opens two OpenCV streams (devices, video files or image sequences),
+paired by capture time (``sources.opencv``).
+
 ``source: orbbec`` opens an Orbbec module or recording (``sources.orbbec``); its streams'
 sizes and factory calibration are known only once it is open, so the driver opens it before
 it builds its camera models. ``depth.source: device`` publishes the module's own depth.
@@ -7,16 +10,38 @@ it builds its camera models. ``depth.source: device`` publishes the module's own
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
 from stereofas_ros.camera import Rig
 from stereofas_ros.ros.params import Param
-from stereofas_ros.sources import DeviceClock, OrbbecConfig, OrbbecSource
+from stereofas_ros.sources import (
+    DeviceClock,
+    OpenCVSource,
+    OrbbecConfig,
+    OrbbecSource,
+    StreamConfig,
+)
+from stereofas_ros.sources.opencv import IR_FORMATS
 
 DEPTH_SOURCES = ('software', 'device')
 DEVICE_SPECS = [
+    Param('opencv.rgb_device', '0', 'colour: a device index, /dev/videoN, a video file or an'
+          ' image sequence (printf pattern, e.g. rgb_%04d.png)', read_only=True),
+    Param('opencv.ir_device', '1', 'IR: as opencv.rgb_device (16-bit PNG sequences and FFV1'
+          ' videos keep their 16 bits)', read_only=True),
+    Param('opencv.rgb_fourcc', '', "colour device pixel format (e.g. 'MJPG', 'YUYV'); empty:"
+          " the device's", read_only=True),
+    Param('opencv.ir_fourcc', '', "IR device pixel format (e.g. 'GREY', 'Y16 ', 'YUYV');"
+          " empty: the device's", read_only=True),
+    Param('opencv.ir_format', 'auto', 'how IR buffers are read: Y8, Y16 (opencv.ir_bits'
+          ' significant bits), YUYV (its grey plane), auto (by dtype and shape)',
+          read_only=True, choices=IR_FORMATS),
+    Param('opencv.ir_bits', 10, 'significant bits of 16-bit IR values (to 10 bits)',
+          read_only=True, range=(1, 16)),
+    Param('opencv.pair_tolerance_s', 0.0, 'rgb and ir frames pair within this capture-time'
+          ' difference (s); 0: half a frame period', read_only=True, range=(0.0, 1.0)),
     Param('depth.source', 'software', "depth/image_raw from 'software' (speckle_depth, or the"
           " acquisition's matcher, on the speckle image) or 'device' (the module's own depth:"
           ' source orbbec)', read_only=True, choices=DEPTH_SOURCES),
@@ -44,6 +69,20 @@ def open_orbbec(p: Mapping[str, Any], sizes: Mapping[str, tuple[int, int]]
         extensions_dir=p['orbbec.extensions_dir'], rgb_size=sizes['rgb'],
         ir_size=sizes['ir'], fps=int(round(p['fps']))))
     return source, DeviceClock(rate=float(p['orbbec.rate']) if playback else 1.0)
+
+
+def open_opencv(p: Mapping[str, Any], sizes: Mapping[str, tuple[int, int]],
+                log: Callable[[str], object]) -> tuple[OpenCVSource, DeviceClock]:
+    """The two streams the parameters name (DeviceError, ConfigError), and the clock for a
+    device's capture times."""
+    fps = float(p['fps'])
+    rgb = StreamConfig('rgb', p['opencv.rgb_device'], *sizes['rgb'], fps=fps,
+                       fourcc=p['opencv.rgb_fourcc'])
+    ir = StreamConfig('ir', p['opencv.ir_device'], *sizes['ir'], fps=fps,
+                      fourcc=p['opencv.ir_fourcc'], ir=True, ir_format=p['opencv.ir_format'],
+                      ir_bits=int(p['opencv.ir_bits']))
+    return (OpenCVSource(rgb, ir, float(p['opencv.pair_tolerance_s']), log=log),
+            DeviceClock())
 
 
 def device_rig(source: OrbbecSource, rig: Rig, factory: bool) -> tuple[Rig, tuple[str, ...]]:

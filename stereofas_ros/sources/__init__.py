@@ -22,7 +22,7 @@ from stereofas_ros.sources.materials import (
     Material,
     MaterialOptics,
 )
-from stereofas_ros.sources.opencv import OpenCVSource
+from stereofas_ros.sources.opencv import OpenCVSource, StreamConfig
 from stereofas_ros.sources.orbbec import INSTALL_HINT, PLAYBACK_LASER, OrbbecConfig, OrbbecSource
 from stereofas_ros.sources.patterns import PATTERN_DIR, load_pattern
 from stereofas_ros.sources.synthetic import SyntheticCamera, SyntheticSource
@@ -50,6 +50,7 @@ __all__ = [
     'PATTERN_DIR',
     'SPECKLE_GAIN',
     'SceneKind',
+    'StreamConfig',
     'SyntheticCamera',
     'SyntheticConfig',
     'SyntheticFrame',

@@ -4,12 +4,7 @@ the device's depth. The SDK is imported only when a source opens."""
 
 from stereofas_ros.sources.orbbec.bagcheck import BagSummary, check_bag
 from stereofas_ros.sources.orbbec.calibration import camera_model, extrinsics_from_mm
-from stereofas_ros.sources.orbbec.convert import (
-    colour_image,
-    depth_image,
-    ir_image,
-    to_ir_bits,
-)
+from stereofas_ros.sources.orbbec.convert import colour_image, depth_image, ir_image
 from stereofas_ros.sources.orbbec.sdk import (
     INSTALL_HINT,
     SdkContext,
@@ -23,5 +18,4 @@ __all__ = [
     'INSTALL_HINT', 'PLAYBACK_LASER', 'BagSummary', 'OrbbecConfig', 'OrbbecSource',
     'SdkContext', 'camera_model', 'check_bag', 'colour_image', 'depth_image',
     'extrinsics_from_mm', 'import_sdk', 'ir_image', 'open_context', 'safe_config',
-    'to_ir_bits',
 ]

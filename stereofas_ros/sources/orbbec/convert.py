@@ -11,8 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from stereofas_ros.contract import IR_BITS
 from stereofas_ros.errors import ImageFormatError
+from stereofas_ros.sources.pixels import to_ir_bits
 
 COLOUR_FORMATS = ('RGB', 'BGR', 'YUYV', 'UYVY', 'MJPG')
 IR_FORMATS = ('Y8', 'Y16', 'Y10', 'Y12', 'Y14')
@@ -45,15 +45,6 @@ def colour_image(fmt: str, data: bytes | np.ndarray, width: int, height: int) ->
                                    f' {"none" if bgr is None else bgr.shape[1::-1]}')
         return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     raise ImageFormatError(f'expected a colour format in {COLOUR_FORMATS}, got {fmt!r}')
-
-
-def to_ir_bits(img: np.ndarray, bits: int) -> np.ndarray:
-    """A uint16 image with ``bits`` significant bits as one with IR_BITS (10)."""
-    if bits <= 0 or bits > 16:
-        raise ImageFormatError(f'expected 1..16 significant bits, got {bits}')
-    if bits > IR_BITS:
-        return (img >> (bits - IR_BITS)).astype(np.uint16)
-    return (img.astype(np.uint16) << (IR_BITS - bits)).astype(np.uint16)
 
 
 def ir_image(fmt: str, data: bytes | np.ndarray, width: int, height: int,

@@ -172,3 +172,34 @@ def test_pairer_drops_the_older_frame_and_gives_up_after_max_drops():
     assert p.next_pair() is None  # a4 is far ahead: b2, b3, b4 dropped, then it gives up
     assert p.dropped == [2, 3]
     assert p.next_pair() == ((1000, 'a4'), (999, 'b5'))  # both were kept for the next call
+
+
+def test_driver_on_files_publishes_each_pair_once_then_reports_the_end(
+        ros_context, spinner, tmp_path):
+    from conftest import wait_until
+    from test_driver_node import Collector, make_driver
+
+    rgb = write_video(tmp_path / 'rgb.avi', 6, 10)
+    ir = write_png_sequence(tmp_path / 'seq', 6, 10)
+    col = spinner.add(Collector(ros_context))  # first, so that it is discovered early
+    driver = spinner.add(make_driver(ros_context, tmp_path, source='opencv', fps=10.0,
+                                     **{'opencv.rgb_device': rgb, 'opencv.ir_device': ir,
+                                        'rgb.width': W, 'rgb.height': H, 'ir.width': W,
+                                        'ir.height': H, 'ir.encoding': 'mono16'}))
+    try:
+        assert wait_until(lambda: driver.errors > 0, timeout=20.0)  # the files ended
+        assert driver.index == 6 and driver.source.dropped == {'rgb': 0, 'ir': 0}
+        # what reached the subscriber (best effort: the first frames can go before it is
+        # discovered): rgb and ir of one pair with one stamp, 10-bit IR
+        wait_until(lambda: col.count(1), timeout=2.0)
+        with col.lock:
+            ir_msgs, rgb_msgs = list(col.images['ir']), list(col.images['rgb'])
+        assert ir_msgs and {m.header.stamp.nanosec for m in ir_msgs} <= {
+            m.header.stamp.nanosec for m in rgb_msgs}
+        from stereofas_ros.ros.conversions import image_to_numpy
+
+        assert {int(image_to_numpy(m).max()) for m in ir_msgs} == {1023}
+        assert driver.source is not None  # the node lives on, saying why there is no frame
+    finally:
+        driver.close()
+        driver.destroy_node()

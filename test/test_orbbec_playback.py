@@ -143,6 +143,11 @@ def test_acquisition_aligns_the_device_depth_and_records_the_choice(tmp_path):
     n = counts['/camera/rgb/image_raw']
     assert n >= 9, out['stderr']  # every capture but the SDK's first went through
     assert counts['/camera/depth/image_raw'] == counts['/camera/aligned/depth/image_raw'] == n
+    # the session's calibration is the device's (the factory calibration in use)
+    ext = yaml.safe_load((session / 'calibration' / 'extrinsics.yaml').read_text())
+    np.testing.assert_allclose(ext['translation'], [-0.025, 0.0015, 0.0005], atol=1e-8)
+    ir = yaml.safe_load((session / 'calibration' / 'ir.yaml').read_text())
+    assert ir['image_width'] == 160 and ir['camera_matrix']['data'][0] == 145.0
     depth = out['topics']['depth']  # what a subscriber saw: the recording's depth (mm)
     assert depth and all(m[2] == [400 + 10 * ((m[2][0] - 400) // 10)] for m in depth)
     assert all(m[2][-1] >= 400 for m in out['topics'].get('aligned/depth', []))

@@ -357,7 +357,8 @@ class Acquisition(CameraDriver):
         if self.recording is not None:
             return False, f'already recording into {self.recording.folder}'
         try:
-            writer, bag = open_session(self.p, self._describe_session)
+            writer, bag = open_session({**self.p, 'calibration.rig_dir': self.calibration_dir},
+                                       self._describe_session)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
         rec = _Recording(writer, bag, self.stage_drops())

@@ -47,6 +47,7 @@ from stereofas_ros.ros.device_sources import (
     device_rig,
     open_opencv,
     open_orbbec,
+    rig_folder,
 )
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
@@ -167,6 +168,13 @@ class CameraDriver(Node):
         # The synthetic camera renders with the rig it was built with (the "physical" module);
         # calibrations pushed later change what is published, as with a real sensor.
         self.rig = replace(rig, rgb=self.models['rgb'], ir=self.models['ir'])
+        # The rig files a session copies: the device's calibration written out, when it came
+        # from the device.
+        self.calibration_dir = self.p['calibration.rig_dir'] or str(default_rig_dir())
+        self._factory_files = None
+        if isinstance(self.source, OrbbecSource) and not self.p['calibration.rig_dir']:
+            self._factory_files = rig_folder(self.rig)
+            self.calibration_dir = self._factory_files.name
         # Synthetic head-motion time of frame 0; moved on an fps change so that the motion
         # stays continuous (frame i is at motion_offset_s + i / fps).
         self.motion_offset_s = 0.0
@@ -278,8 +286,10 @@ class CameraDriver(Node):
         if self.source is None:
             self.errors += 1
             self.get_logger().error(
-                f'no frame: no source is open ({self.source_error}); set fps or a synthetic.*'
-                ' parameter to reopen it', throttle_duration_sec=2.0)
+                f'no frame: no source is open ({self.source_error}); '
+                + ('restart the node to open it again' if self.p['source'] == 'orbbec' else
+                   'set fps or a synthetic.* parameter to reopen it'),
+                throttle_duration_sec=2.0)
             return
         try:
             cap = self.source.grab(self.index)
@@ -409,6 +419,8 @@ class CameraDriver(Node):
         if self.source is not None:
             self.source.close()
             self.source = None
+        if self._factory_files is not None:
+            self._factory_files.cleanup()
 
 
 ROTATION_TOL = 1e-3  # R R^T = I and det R = 1 to this (a calibration's printed precision)

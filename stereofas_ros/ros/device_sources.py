@@ -10,11 +10,12 @@ it builds its camera models. ``depth.source: device`` publishes the module's own
 
 from __future__ import annotations
 
+import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import replace
 from typing import Any
 
-from stereofas_ros.camera import Rig
+from stereofas_ros.camera import Rig, save_rig
 from stereofas_ros.ros.params import Param
 from stereofas_ros.sources import (
     DeviceClock,
@@ -96,3 +97,11 @@ def device_rig(source: OrbbecSource, rig: Rig, factory: bool) -> tuple[Rig, tupl
     cal = source.calibration()
     return replace(rig, rgb=cal.rgb, ir=cal.ir,
                    T_rgb_from_ir=cal.T_rgb_from_ir or rig.T_rgb_from_ir), cal.notes
+
+
+def rig_folder(rig: Rig) -> tempfile.TemporaryDirectory[str]:
+    """A temporary folder with ``rig``'s files (what a session copies as its calibration
+    when the calibration came from the device)."""
+    folder = tempfile.TemporaryDirectory(prefix='stereofas-factory-')
+    save_rig(folder.name, rig)
+    return folder

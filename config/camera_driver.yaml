@@ -30,8 +30,13 @@
     synthetic.board_cols: 7
     synthetic.board_rows: 6
     synthetic.board_spacing_m: 0.03
-    opencv.rgb_device: '0'            # source opencv: colour device index or path
-    opencv.ir_device: '1'             # source opencv: IR device index or path
+    opencv.rgb_device: '0'            # source opencv: device (0, /dev/video2), video or rgb_%04d.png
+    opencv.ir_device: '1'             # source opencv: the same for IR
+    opencv.rgb_fourcc: ''             # source opencv: device pixel format, e.g. MJPG; empty: its own
+    opencv.ir_fourcc: ''              # source opencv: e.g. GREY, 'Y16 ', YUYV
+    opencv.ir_format: auto            # source opencv: auto | Y8 | Y16 | YUYV
+    opencv.ir_bits: 10                # source opencv: significant bits of 16-bit IR
+    opencv.pair_tolerance_s: 0.0      # source opencv: pairing tolerance; 0: half a frame
     depth.source: software            # software (speckle matcher) | device (source orbbec)
     orbbec.playback_file: ''          # source orbbec: an SDK recording (.bag); empty: live
     orbbec.serial: ''                 # source orbbec: device serial; empty: the first one

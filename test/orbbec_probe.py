@@ -1,7 +1,9 @@
 """Runs inside a network namespace for test_orbbec_*.py (the Orbbec SDK never runs outside
 one in the tests) and prints one JSON line of what it saw.
 
-  python orbbec_probe.py source BAG [rate] [depth]   OrbbecSource until the recording ends
+  python orbbec_probe.py source BAG [rate] [depth] [loop_captures]
+                                    OrbbecSource until the recording ends (or, looping, that
+                                    many captures)
   python orbbec_probe.py node BAG PARAMS_JSON SECONDS  camera_driver (or acquisition) node
 """
 
@@ -20,17 +22,19 @@ def interfaces() -> list[str]:
     return sorted(line.split(':')[0].strip() for line in lines)
 
 
-def probe_source(bag: str, rate: float, depth: bool) -> dict:
+def probe_source(bag: str, rate: float, depth: bool, loop_captures: int = 0) -> dict:
+    """Grab until the recording ends (or, with loop_captures, that many captures)."""
     from stereofas_ros.errors import DeviceError
     from stereofas_ros.sources import OrbbecConfig, OrbbecSource
 
     try:
-        src = OrbbecSource(OrbbecConfig(playback_file=bag, rate=rate, depth=depth))
+        src = OrbbecSource(OrbbecConfig(playback_file=bag, rate=rate, depth=depth,
+                                        loop=loop_captures > 0))
     except DeviceError as exc:
         return {'error': str(exc)}
     cal = src.calibration()
     caps, end = [], ''
-    while True:
+    while not loop_captures or len(caps) < loop_captures:
         try:
             c = src.grab(len(caps))
         except DeviceError as exc:
@@ -149,7 +153,7 @@ def main() -> None:
     if mode == 'source':
         rate = float(sys.argv[3]) if len(sys.argv) > 3 else 8.0
         depth = len(sys.argv) <= 4 or sys.argv[4] == '1'
-        out = probe_source(bag, rate, depth)
+        out = probe_source(bag, rate, depth, int(sys.argv[5]) if len(sys.argv) > 5 else 0)
     else:
         out = probe_node(bag, json.loads(sys.argv[3]), float(sys.argv[4]))
     out['interfaces'] = interfaces()

@@ -80,6 +80,20 @@ def test_dropped_rational_terms_y8_ir_and_bgr_colour_without_depth(tmp_path):
     assert 'no IR-to-colour extrinsic' in no_extrinsic and out['t'] is None
 
 
+def test_loop_plays_the_recording_again(tmp_path):
+    rec = Recording(frames=5)
+    bag = write_recording(tmp_path / 'rec.bag', rec)
+    out = run_probe(tmp_path, 'source', str(bag), '8', '1', '10')
+    times = [c['t'] // 1000 for c in out['captures']]
+    assert len(times) == 10 and out['end'] == ''
+    restart = next(k for k in range(1, 10) if times[k] < times[k - 1])  # back to the start
+    assert set(times[:restart]) <= set(rec.stamps()) and set(times[restart:]) <= set(
+        rec.stamps())
+    assert restart >= rec.frames - 1
+    for c in out['captures']:  # and every capture still carries its own frames
+        assert c['depth'] == [rec.depth_mm0 + 10 * rec.stamps().index(c['t'] // 1000)]
+
+
 def _node(tmp_path, bag, params, seconds=2.0):
     return run_probe(tmp_path, 'node', str(bag), json.dumps(params), str(seconds))
 

@@ -33,8 +33,13 @@ METADATA = ('subject_id', 'pai_id', 'lighting', 'operator', 'notes')
 ARGUMENTS = (  # name, default, description
     ('composed', 'true', 'true: one process (the acquisition executable); false: the separate'
      ' nodes camera_driver, speckle_depth, d2c_aligner, session_recorder'),
-    ('source', '', 'frame source: synthetic (no hardware) or opencv (two UVC/V4L2 devices);'
-     ' empty: the YAML value (synthetic)'),
+    ('source', '', 'frame source: synthetic (no hardware), opencv (UVC/V4L2 devices or files)'
+     ' or orbbec (an Orbbec module or recording); empty: the YAML value (synthetic)'),
+    ('playback_file', '', 'source orbbec: an Orbbec SDK recording (.bag) to play; empty: the'
+     ' YAML value (none: a live device)'),
+    ('depth_source', '', "software (the speckle matcher) or device (source orbbec: the"
+     " module's own depth; the separate graph then runs no speckle_depth); empty: the YAML"
+     ' value (software)'),
     ('material', '', 'synthetic source: live, print, replay, silicone_mask or resin_mask;'
      ' empty: the YAML value (live)'),
     ('distance', '', 'subject distance (m): the synthetic scene distance and the session'
@@ -72,7 +77,9 @@ def _nodes(context):
     yaml_values = yaml_params(list(files.values()) + extra)
     driver, recorder = {}, {'autostart': flag('record', arg['record'])}
     for name, key in (('source', 'source'), ('material', 'synthetic.material'),
-                      ('rgb_device', 'opencv.rgb_device'), ('ir_device', 'opencv.ir_device')):
+                      ('rgb_device', 'opencv.rgb_device'), ('ir_device', 'opencv.ir_device'),
+                      ('playback_file', 'orbbec.playback_file'),
+                      ('depth_source', 'depth.source')):
         if arg[name]:
             driver[key] = arg[name]
     if arg['fps']:
@@ -103,8 +110,10 @@ def _nodes(context):
                      on_exit=required('acquisition'),
                      parameters=[*files.values(), *extra, {**driver, **recorder}], **common)]
     overrides = {'camera_driver': driver, 'session_recorder': recorder}
+    device_depth = driver.get('depth.source', yaml_values.get('depth.source')) == 'device'
     return [Node(executable=n, name=n, parameters=[files[n], *extra, overrides.get(n, {})],
-                 on_exit=required(n), **common) for n in NODES]
+                 on_exit=required(n), **common) for n in NODES
+            if not (device_depth and n == 'speckle_depth')]  # the driver publishes depth
 
 
 def generate_launch_description():

@@ -220,6 +220,16 @@ def test_acquisition_defaults_keep_the_yaml_values(stub_launch):
     assert overrides(started['session_recorder']) == {'autostart': False}  # unknown distance
 
 
+def test_acquisition_with_the_device_depth_runs_no_speckle_depth(stub_launch):
+    started = nodes(run('acquisition.launch.py', {
+        'composed': 'false', 'source': 'orbbec', 'playback_file': '/data/take.bag',
+        'depth_source': 'device'}))
+    assert 'speckle_depth' not in started  # two depth/image_raw publishers otherwise
+    assert overrides(started['camera_driver']) == {
+        'source': 'orbbec', 'orbbec.playback_file': '/data/take.bag', 'depth.source': 'device'}
+    assert 'speckle_depth' in nodes(run('acquisition.launch.py', {'composed': 'false'}))
+
+
 def test_acquisition_composed(stub_launch, tmp_path):
     with pytest.raises(ValueError, match='composed:=false'):
         run('acquisition.launch.py')  # no acquisition executable installed

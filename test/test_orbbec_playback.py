@@ -31,7 +31,7 @@ def test_playback_frames_calibration_bits_and_pairing(tmp_path):
     bag = write_recording(tmp_path / 'rec.bag', rec)
     cwd = tmp_path / 'cwd'
     cwd.mkdir()
-    out = run_probe(cwd, 'source', str(bag), '8', '1')
+    out = run_probe(cwd, 'source', str(bag), '4', '1')
 
     caps = out['captures']
     # the SDK's frame sync drops the first frameset of a playback; every later one arrives
@@ -68,7 +68,7 @@ def test_dropped_rational_terms_y8_ir_and_bgr_colour_without_depth(tmp_path):
                                   (0.1, 0.02, 0.0, 0.004, 0.0, 0.0, 0.0, 0.0)),
                     depth=False, frames=6)
     bag = write_recording(tmp_path / 'y8.bag', rec)
-    out = run_probe(tmp_path, 'source', str(bag), '8', '0')
+    out = run_probe(tmp_path, 'source', str(bag), '4', '0')
     assert len(out['captures']) >= rec.frames - 1
     for c in out['captures']:
         i = rec.stamps().index(c['t'] // 1000)
@@ -83,7 +83,7 @@ def test_dropped_rational_terms_y8_ir_and_bgr_colour_without_depth(tmp_path):
 def test_loop_plays_the_recording_again(tmp_path):
     rec = Recording(frames=5)
     bag = write_recording(tmp_path / 'rec.bag', rec)
-    out = run_probe(tmp_path, 'source', str(bag), '8', '1', '10')
+    out = run_probe(tmp_path, 'source', str(bag), '4', '1', '10')
     times = [c['t'] // 1000 for c in out['captures']]
     assert len(times) == 10 and out['end'] == ''
     restart = next(k for k in range(1, 10) if times[k] < times[k - 1])  # back to the start

@@ -21,7 +21,9 @@ from stereofas_ros.sources.orbbec.calibration import camera_model, extrinsics_fr
 from stereofas_ros.sources.orbbec.convert import colour_image, depth_image, ir_image
 from stereofas_ros.sources.orbbec.sdk import SdkContext, open_context
 
-DRAIN_MS = 100  # how long the queue of a finished playback is waited on
+# A finished playback's last framesets can still be on their way through the SDK's frame
+# sync (later on a loaded machine): the end is when this many waits of DRAIN_MS give none.
+DRAIN_MS, DRAIN_WAITS = 200, 2
 PLAYBACK_LASER = ('a recording plays the laser as it was recorded; laser control needs a'
                   ' live device')
 
@@ -189,21 +191,26 @@ class OrbbecSource:
         return self.playback and self.device.get_playback_status() == stopped
 
     def _frameset(self) -> Any:
-        for _ in range(2):  # a second try after a loop restart
+        restarted = False
+        while True:
+            if not self._ended():
+                fs = self.pipe.wait_for_frames(int(self.config.timeout_ms))
+                if fs is not None:
+                    return fs
+                if not self._ended():
+                    raise DeviceError(f'expected a frameset within {self.config.timeout_ms} ms'
+                                      f' from the {self._what()}, got none')
             # The player stops once it has read the file; its last framesets may still be
-            # queued: drain them with a short wait before calling it the end.
-            ended = self._ended()
-            fs = self.pipe.wait_for_frames(DRAIN_MS if ended else int(self.config.timeout_ms))
-            if fs is not None:
-                return fs
-            if not (ended or self._ended()):
-                break
-            if not self.config.loop:
+            # on their way: drain them before calling it the end.
+            for _ in range(DRAIN_WAITS):
+                fs = self.pipe.wait_for_frames(DRAIN_MS)
+                if fs is not None:
+                    return fs
+            if not self.config.loop or restarted:
                 raise DeviceError(f'expected more frames, got the end of the {self._what()}')
             self.pipe.stop()
             self.pipe.start(self.sdk_config)
-        raise DeviceError(f'expected a frameset within {self.config.timeout_ms} ms from the'
-                          f' {self._what()}, got none')
+            restarted = True
 
     def grab(self, index: int) -> Capture:
         with self._lock:

@@ -13,6 +13,7 @@ nodes stay, for graphs spread over hosts.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
@@ -26,7 +27,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
-from stereofas_ros.bag import BagWriter
+from stereofas_ros.bag import BagWriter, QueuedBagWriter
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
@@ -100,20 +101,21 @@ class _Frame:
 
 
 class _Recording:
-    """The session being recorded in this process: the bytes published, as they are."""
+    """The session being recorded in this process: the bytes published, as they are, written
+    by the bag's own thread (a stage never waits for the file)."""
 
-    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int]) -> None:
+    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int],
+                 on_error: Callable[[str, BaseException], None]) -> None:
         self.writer = writer
         self.bag = bag
+        self.queue = QueuedBagWriter(bag, on_error)
         self.folder = writer.folder
         self.drops_at_start = drops  # the stages' drop counts when the session started
 
     def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
-        if topic not in self.bag.topics:
-            qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
-                   else bag_qos('reliable'))
-            self.bag.add_topic(topic, msgtype, (qos,))
-        self.bag.write(topic, time.time_ns(), data)
+        qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
+               else bag_qos('reliable'))
+        self.queue.put(topic, msgtype, data, time.time_ns(), (qos,))
 
 
 def _output_group(topic: str) -> str:
@@ -137,8 +139,9 @@ class Acquisition(CameraDriver):
             cv2.setNumThreads(int(self.p['opencv_threads']))
         self.add_on_set_parameters_callback(self._on_set_own_parameters)
         qos = self.pub_img['rgb'].qos_profile
-        self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
-        self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
+        if self.pub_depth is None:  # the driver made them for the device's depth
+            self.pub_depth = self.create_publisher(Image, 'depth/image_raw', qos)
+            self.pub_depth_info = self.create_publisher(CameraInfo, 'depth/camera_info', qos)
         self.pub_aligned = {n: self.create_publisher(Image, f'aligned/{n}/image_raw', qos)
                             for n in ('depth', 'ir', 'rgbi')}
         self.pub_aligned_info = self.create_publisher(CameraInfo, 'aligned/camera_info', qos)
@@ -184,10 +187,11 @@ class Acquisition(CameraDriver):
     def _publish(self, cap: Any, stamp: int) -> None:
         """The driver's capture: hand it to the stages (the timer returns at once)."""
         enc = self.p['ir.encoding']
+        device_depth = cap.depth_mm if self.p['depth.source'] == 'device' else None
         self.stages.submit(_Frame(stamp, cap.rgb, ir_pixels(cap.ir, enc),
                                   ir_pixels(cap.speckle, enc), enc, self.models['rgb'],
                                   self.models['ir'], self.p['rgb.frame_id'],
-                                  self.p['ir.frame_id']))
+                                  self.p['ir.frame_id'], device_depth))
 
     def _send(self, pub: Any, msgtype: str, data: bytes) -> None:
         pub.publish(data)
@@ -195,9 +199,11 @@ class Acquisition(CameraDriver):
         if rec is not None:
             try:
                 rec.write(pub.topic_name, msgtype, data)
-            except (StereofasError, OSError) as exc:
-                self.get_logger().error(f'write failed on {pub.topic_name}: {exc}',
-                                        throttle_duration_sec=2.0)
+            except StereofasError as exc:  # stopped under us: the session is complete
+                self.get_logger().debug(f'not recorded on {pub.topic_name}: {exc}')
+
+    def _on_write_error(self, topic: str, exc: BaseException) -> None:
+        self.get_logger().error(f'write failed on {topic}: {exc}', throttle_duration_sec=2.0)
 
     def _raw_stage(self, f: _Frame) -> _Frame:
         h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
@@ -216,6 +222,9 @@ class Acquisition(CameraDriver):
         return f
 
     def _depth_stage(self, f: _Frame) -> _Frame:
+        if f.depth_mm is not None:  # the module's own depth (depth.source: device)
+            self._publish_depth(f)
+            return f
         stage = self.depth_stage
         h, w = f.speckle.shape[:2]
         if stage is None or stage.reference is None or stage.reference.shape != (h, w):
@@ -226,13 +235,17 @@ class Acquisition(CameraDriver):
             stage = self.depth_stage = DepthStage(self.projector, ref, self.matcher_config())
         with self.diag.stage('depth', stream='depth/image_raw'):
             f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
+        self._publish_depth(f)
+        return f
+
+    def _publish_depth(self, f: _Frame) -> None:
+        assert f.depth_mm is not None
         h_ir = make_header(f.stamp, f.ir_frame)
         self._send(self.pub_depth, IMAGE, image_message(f.depth_mm, DEPTH_ENCODING, h_ir))
         self._send(self.pub_depth_info, CAMERA_INFO, camera_info_message(f.ir_model, h_ir))
         self.diag_depth.tick(f.stamp)
         self.diag_aligned.tick_input()
         self.published['depth'] += 1
-        return f
 
     def _align_stage(self, f: _Frame) -> None:
         assert f.depth_mm is not None
@@ -335,15 +348,24 @@ class Acquisition(CameraDriver):
         return {'depth': {**vars(self.matcher_config())},
                 'align': {**vars(stage_from_params(AlignParams, self.p))}}
 
+    def _describe_session(self, writer: SessionWriter) -> None:
+        writer.set_pipeline(self.pipeline_params(),
+                            f'the acquisition node {self.get_fully_qualified_name()}')
+        # which frames and which depth: the matcher's parameters above apply only to
+        # software depth (the module's own depth is what the device computed)
+        writer.update(source={'kind': self.p['source'], 'depth': self.p['depth.source'],
+                              **({'playback_file': self.p['orbbec.playback_file']}
+                                 if self.p['orbbec.playback_file'] else {})})
+
     def start(self) -> tuple[bool, str]:
         if self.recording is not None:
             return False, f'already recording into {self.recording.folder}'
         try:
-            writer, bag = open_session(self.p, lambda w: w.set_pipeline(
-                self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
+            writer, bag = open_session({**self.p, 'calibration.rig_dir': self.calibration_dir},
+                                       self._describe_session)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = _Recording(writer, bag, self.stage_drops())
+        rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
         rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
@@ -355,6 +377,7 @@ class Acquisition(CameraDriver):
         if rec is None:
             return False, 'not recording'
         self.recording = None
+        rec.queue.close()  # everything the stages handed over is in the bag
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}

@@ -290,3 +290,21 @@ def test_a_slow_viewer_skips_frames_and_holds_nobody_up(tmp_path):
             await fast.close()
 
     asyncio.run(run())
+
+
+def test_command_line_checks():
+    import argparse
+
+    from stereofas_ros.errors import StereofasError
+    from stereofas_ros.ros.console_main import acquisition_params, add_arguments, is_loopback
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    args = p.parse_args(['--output-dir', '/tmp/s', '--param', 'fps=15', '--param',
+                         'synthetic.material=print'])
+    assert acquisition_params(args) == {'output_dir': '/tmp/s', 'synthetic.loop_frames': 60,
+                                        'fps': 15, 'synthetic.material': 'print'}
+    with pytest.raises(StereofasError, match='expected --param NAME=VALUE'):
+        acquisition_params(p.parse_args(['--param', 'fps']))
+    assert is_loopback('127.0.0.1') and is_loopback('::1') and is_loopback('localhost')
+    assert not is_loopback('0.0.0.0') and not is_loopback('192.168.1.5')

@@ -197,7 +197,8 @@ def test_the_console_starts_an_acquisition_when_none_runs_and_stops_it(tmp_path)
     env = {**os.environ, 'ROS_DOMAIN_ID': str(int(os.environ['ROS_DOMAIN_ID']) % 100 + 101)}
     proc = subprocess.Popen([sys.executable, '-m', 'stereofas_ros.nodes.console', '--port',
                              str(port), '--output-dir', str(tmp_path / 'sessions'), '--fps',
-                             '2'], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                             '2', '--param', 'synthetic.loop_frames=4', '--param', 'fps=5'],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                             text=True)
     try:
         url = f'http://127.0.0.1:{port}'
@@ -213,7 +214,9 @@ def test_the_console_starts_an_acquisition_when_none_runs_and_stops_it(tmp_path)
         children = _children(proc.pid)
         assert len(children) == 1
         child = children.pop()
-        assert 'stereofas_ros.nodes.acquisition' in Path(f'/proc/{child}/cmdline').read_text()
+        cmdline = Path(f'/proc/{child}/cmdline').read_text()
+        assert 'stereofas_ros.nodes.acquisition' in cmdline
+        assert 'synthetic.loop_frames:=4' in cmdline and 'fps:=5' in cmdline
         proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
         assert proc.returncode == 0, out

@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.dds import apply_default_dds_profile
 
@@ -29,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument('--namespace', default='/camera', help='the camera namespace')
     p.add_argument('--output-dir', default='sessions', help='output_dir of the acquisition'
                    ' the console starts when none runs (default ./sessions)')
+    p.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
+                   help='a parameter of the acquisition the console starts (YAML value,'
+                   ' repeatable), e.g. fps=15 or synthetic.material=print')
     p.add_argument('--fps', type=float, default=5.0, help='live view rate (default 5)')
     p.add_argument('--attach-only', action='store_true',
                    help='never start an acquisition, wait for one')
@@ -61,6 +66,23 @@ def lower_priority(n: int) -> None:
             continue
 
 
+def acquisition_params(args: argparse.Namespace) -> dict[str, Any]:
+    """The started acquisition's parameters: output_dir, a pre-rendered synthetic loop,
+    then ``--param`` (which wins)."""
+    params: dict[str, Any] = {'output_dir': str(Path(args.output_dir).resolve()),
+                              'synthetic.loop_frames': 60}
+    for item in args.param:
+        name, sep, value = item.partition('=')
+        if not sep or not name.strip():
+            raise StereofasError(f'expected --param NAME=VALUE, got {item!r}')
+        try:
+            params[name.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as exc:
+            raise StereofasError(f'expected a YAML value in --param {item!r}: {exc}') \
+                from None
+    return params
+
+
 def check_args(args: argparse.Namespace) -> None:
     if not 0 <= args.port <= 65535:
         raise StereofasError(f'expected --port in [0, 65535], got {args.port}')
@@ -72,6 +94,7 @@ def check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
     check_args(args)
+    acquisition_params(args)  # a bad --param: one message before anything starts
     from stereofas_ros.console import Console, load_protocol, make_app
 
     protocol = load_protocol(args.protocol) if args.protocol else None
@@ -101,13 +124,12 @@ def run(args: argparse.Namespace, ros_args: list[str] | None = None) -> int:
         while bridge.recorder(fresh=True) is None and time.monotonic() < deadline:
             time.sleep(0.2)
         if bridge.recorder(fresh=True) is None and not args.attach_only:
-            out = Path(args.output_dir).resolve()
+            params = acquisition_params(args)
             log = Path(tempfile.mkdtemp(prefix='stereofas_console_')) / 'acquisition.log'
-            print(f'console: no recorder running; starting the acquisition on the synthetic'
-                  f' camera (sessions in {out}, log {log})', flush=True)
-            child = NodeProcess('acquisition', {'output_dir': str(out),
-                                                'synthetic.loop_frames': 60},
-                                namespace=args.namespace, log=log)
+            print(f'console: no recorder running; starting the acquisition on the'
+                  f' {params.get("source", "synthetic")} camera (sessions in'
+                  f' {params["output_dir"]}, log {log})', flush=True)
+            child = NodeProcess('acquisition', params, namespace=args.namespace, log=log)
         if args.nice > 0:
             lower_priority(args.nice)  # after the child started: it keeps its own
         token = None if is_loopback(args.host) else secrets.token_urlsafe(16)

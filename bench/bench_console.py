@@ -3,7 +3,7 @@ session without the console, then another with the console attached and its page
 (headless Chromium when there is one, else two WebSocket viewers: one that shows every frame
 it gets, one that never does), and the figures are set side by side.
 
-    python bench/bench_console.py [--seconds 20] [--fps 30] [--view-fps 5]
+    python bench/bench_console.py [--seconds 20] [--fps 30] [--view-fps 5] [--rounds 2]
                                   [--out bench/results/console.json]
 
 Figures per run: the rate and drops of every recorded stream (session.yaml), the CPU of the
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -41,6 +42,21 @@ def streams(folder: Path) -> dict:
         rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first else 0.0
         out[topic] = {'count': n, 'fps': round(rate, 2), 'dropped': rec.get('dropped', 0)}
     return out
+
+
+def browser_cpu_s() -> float:
+    """CPU seconds of every Chromium process on the machine so far."""
+    from stereofas_ros.ros.probe import cpu_seconds
+
+    total = 0.0
+    for pid in (p for p in os.listdir('/proc') if p.isdigit()):
+        try:
+            if Path(f'/proc/{pid}/comm').read_text().strip() in ('chromium', 'chrome',
+                                                                  'headless_shell'):
+                total += cpu_seconds(int(pid))
+        except OSError:
+            continue
+    return total
 
 
 def wait_for_page(url: str, timeout: float) -> None:
@@ -109,17 +125,56 @@ def browser_viewer(url: str, chromium: str):
     return frames, close
 
 
+def with_console(node, args, env: dict[str, str], acq, tmp: Path) -> dict:
+    """Start the console attached to ``acq``, open its page, record, close both."""
+    from stereofas_ros.ros.client import spin_for
+
+    with open(tmp / 'console.log', 'ab') as log:
+        console = subprocess.Popen(
+            [sys.executable, '-m', 'stereofas_ros.nodes.console', '--attach-only',
+             '--port', str(args.port), '--fps', str(args.view_fps)], env=env,
+            stdout=log, stderr=subprocess.STDOUT)
+    try:
+        url = f'http://127.0.0.1:{args.port}'
+        wait_for_page(url, 60.0)
+        spin_for(node, 2.0)
+        chromium = shutil.which('chromium')
+        pids = {'acquisition': acq.proc.pid, 'console': console.pid}
+        if chromium:
+            frames, close = browser_viewer(url, chromium)
+            spin_for(node, 3.0)
+            f0, c0, t0 = frames(), browser_cpu_s(), time.monotonic()
+            out = record(node, args.seconds, pids)
+            out['viewer'] = {'viewer': 'headless chromium', 'frames': frames() - f0}
+            out['cores']['chromium'] = round((browser_cpu_s() - c0) / (time.monotonic() - t0),
+                                             3)
+            close()
+            return out
+        import threading
+
+        box: dict = {}
+        t = threading.Thread(target=lambda: box.update(asyncio.run(
+            websocket_viewers(url, args.seconds))))
+        t.start()
+        out = record(node, args.seconds, pids)
+        t.join()
+        out['viewer'] = box
+        return out
+    finally:
+        console.send_signal(2)
+        console.wait(20)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     ap.add_argument('--seconds', type=float, default=20.0)
     ap.add_argument('--fps', type=float, default=30.0)
     ap.add_argument('--view-fps', type=float, default=5.0)
+    ap.add_argument('--rounds', type=int, default=2, help='without / with pairs')
     ap.add_argument('--port', type=int, default=18480)
     ap.add_argument('--out', type=Path)
     args = ap.parse_args()
     env = demo_environment()
-    import os
-
     os.environ.update(env)
     import rclpy
     from rclpy.node import Node
@@ -133,51 +188,24 @@ def main() -> int:
     acq = NodeProcess('acquisition', {'fps': args.fps, 'synthetic.loop_frames': 60,
                                       'output_dir': str(tmp / 'sessions')},
                       env=env, log=tmp / 'acquisition.log')
-    console = None
-    result: dict = {'fps': args.fps, 'seconds': args.seconds}
+    result: dict = {'fps': args.fps, 'seconds': args.seconds, 'rounds': []}
     try:
         wait_for_topics(node, ['/camera/aligned/depth/image_raw'], timeout=60.0)
         spin_for(node, 3.0)
-        result['without_console'] = record(node, args.seconds, {'acquisition': acq.proc.pid})
-        with open(tmp / 'console.log', 'wb') as log:
-            console = subprocess.Popen(
-                [sys.executable, '-m', 'stereofas_ros.nodes.console', '--attach-only',
-                 '--port', str(args.port), '--fps', str(args.view_fps)], env=env,
-                stdout=log, stderr=subprocess.STDOUT)
-        url = f'http://127.0.0.1:{args.port}'
-        wait_for_page(url, 60.0)
-        spin_for(node, 2.0)
-        chromium = shutil.which('chromium')
-        pids = {'acquisition': acq.proc.pid, 'console': console.pid}
-        if chromium:
-            frames, close = browser_viewer(url, chromium)
-            spin_for(node, 3.0)
-            f0 = frames()
-            with_console = record(node, args.seconds, pids)
-            got = frames() - f0
-            close()
-            with_console['viewer'] = {'viewer': 'headless chromium', 'frames': got}
-        else:
-            import threading
-
-            box: dict = {}
-            t = threading.Thread(target=lambda: box.update(asyncio.run(
-                websocket_viewers(url, args.seconds))))
-            t.start()
-            with_console = record(node, args.seconds, pids)
-            t.join()
-            with_console['viewer'] = box
-        result['with_console'] = with_console
+        for _ in range(args.rounds):  # interleaved: the machine's drift hits both alike
+            without = record(node, args.seconds, {'acquisition': acq.proc.pid})
+            result['rounds'].append({'without_console': without,
+                                     'with_console': with_console(node, args, env, acq, tmp)})
     finally:
-        if console is not None:
-            console.send_signal(2)
-            console.wait(10)
         acq.stop()
         node.destroy_node()
         rclpy.shutdown()
-    a, b = result['without_console']['streams'], result['with_console']['streams']
-    result['rate_change_pct'] = {t: round(100.0 * (b[t]['fps'] / a[t]['fps'] - 1.0), 1)
-                                 for t in STREAMS if a[t]['fps']}
+    result['rate_change_pct'] = {t: [round(100.0 * (r['with_console']['streams'][t]['fps']
+                                                    / r['without_console']['streams'][t]['fps']
+                                                    - 1.0), 1)
+                                     for r in result['rounds']
+                                     if r['without_console']['streams'][t]['fps']]
+                                 for t in STREAMS}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -129,6 +129,9 @@ def test_views_are_drawn_from_the_serialized_images():
     assert overlay.shape == (120, 160, 3)
     assert not np.array_equal(overlay, rgb)  # IR and depth are in it
     assert render_view('overlay', {}) is None
+    small = render_view('depth', arrays, width=80)  # drawn after scaling down
+    assert small.shape == (60 + SCALE_H, 80, 3)
+    assert np.array_equal(small[30, 40], depth[60, 80])  # nearest: no invalid 0 mixed in
 
 
 def test_simple_hints_give_the_centre_distance_and_exposure():

@@ -26,6 +26,7 @@ VIEWS: dict[str, tuple[str, ...]] = {
 VIEW_TOPICS = tuple(dict.fromkeys(t for ts in VIEWS.values() for t in ts))
 SCALE_H = 28  # px, the depth scale strip under the depth view
 JPEG_QUALITY = 80
+VIEW_WIDTH = 480  # px: views are drawn this wide at most (a page shows them in two columns)
 
 
 def decode_image(raw: bytes) -> np.ndarray:
@@ -71,27 +72,37 @@ def overlay_view(rgbi: np.ndarray, depth_mm: np.ndarray | None) -> np.ndarray:
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def render_view(view: str, arrays: Mapping[str, np.ndarray]) -> np.ndarray | None:
-    """The RGB image of ``view`` from decoded topic images (None: its input is missing)."""
+def shrink(img: np.ndarray, width: int, exact: bool = False) -> np.ndarray:
+    """``img`` scaled down to ``width`` px (area average; ``exact``: nearest pixel, for
+    depth, where averaging would mix invalid 0 into its neighbours)."""
+    h, w = img.shape[:2]
+    if w <= width:
+        return img
+    size = (width, max(1, round(h * width / w)))
+    return cv2.resize(np.ascontiguousarray(img), size,
+                      interpolation=cv2.INTER_NEAREST if exact else cv2.INTER_AREA)
+
+
+def render_view(view: str, arrays: Mapping[str, np.ndarray], width: int = VIEW_WIDTH
+                ) -> np.ndarray | None:
+    """The RGB image of ``view`` from decoded topic images, at most ``width`` px wide (drawn
+    after scaling down: the cost follows the view, not the sensor); None: no input."""
     need = VIEWS[view]
     if need[0] not in arrays:
         return None
-    img = arrays[need[0]]
+    img = shrink(arrays[need[0]], width, exact=view == 'depth')
     if view == 'rgb':
         return img[..., :3]
     if view == 'ir':
         return cv2.cvtColor(to_gray8(img), cv2.COLOR_GRAY2RGB)
     if view == 'depth':
         return depth_view(img)[0]
-    return overlay_view(img, arrays.get(need[1]))
+    depth = arrays.get(need[1])
+    return overlay_view(img, None if depth is None else shrink(depth, width, exact=True))
 
 
-def encode_jpeg(rgb: np.ndarray, max_width: int = 640) -> bytes:
-    """RGB uint8 -> JPEG bytes, scaled down to ``max_width``."""
-    h, w = rgb.shape[:2]
-    if w > max_width:
-        rgb = cv2.resize(rgb, (max_width, round(h * max_width / w)),
-                         interpolation=cv2.INTER_AREA)
+def encode_jpeg(rgb: np.ndarray) -> bytes:
+    """RGB uint8 -> JPEG bytes."""
     ok, buf = cv2.imencode('.jpg', cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
                            [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
     if not ok:

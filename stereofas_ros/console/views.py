@@ -61,15 +61,14 @@ def depth_view(depth_mm: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
 
 def overlay_view(rgbi: np.ndarray, depth_mm: np.ndarray | None) -> np.ndarray:
     """RGB with the aligned IR as brightness detail and the aligned depth in colour."""
-    rgb = rgbi[..., :3].astype(np.float32)
-    ir = rgbi[..., 3:4].astype(np.float32)
-    out = 0.6 * rgb + 0.4 * ir
+    rgb = np.ascontiguousarray(rgbi[..., :3])
+    ir = cv2.cvtColor(np.ascontiguousarray(rgbi[..., 3]), cv2.COLOR_GRAY2RGB)
+    out = cv2.addWeighted(rgb, 0.6, ir, 0.4, 0.0)
     if depth_mm is not None and depth_mm.shape == rgbi.shape[:2]:
         lo, hi = depth_range_mm(depth_mm)
-        colour = colorize_depth(depth_mm, lo, hi).astype(np.float32)
-        valid = (depth_mm > 0)[..., None]
-        out = np.where(valid, 0.55 * out + 0.45 * colour, out)
-    return np.clip(out, 0, 255).astype(np.uint8)
+        blended = cv2.addWeighted(out, 0.55, colorize_depth(depth_mm, lo, hi), 0.45, 0.0)
+        np.copyto(out, blended, where=(depth_mm > 0)[..., None])
+    return out
 
 
 def shrink(img: np.ndarray, width: int, exact: bool = False) -> np.ndarray:

@@ -2,7 +2,8 @@
 files and report.
 
 Modules: ``boards`` (a subpackage: the board families, their detectors, the renderer and
-pose sequences), ``zhang`` (mono and stereo calibration), ``quality`` (the gates and the
+pose sequences), ``zhang`` (mono and stereo calibration), ``lens_model`` (the distortion
+model chosen by the held-out error, per-parameter uncertainties), ``quality`` (the gates and the
 figures they judge), ``results`` (what a calibration gives), ``files`` (the calibration folder:
 YAMLs, summary.yaml, the refusal rules) and ``report`` (the report image).
 """
@@ -38,6 +39,14 @@ from stereofas_ros.calibration.files import (
     summary_dict,
     write_calibration,
 )
+from stereofas_ros.calibration.lens_model import (
+    UNCERTAIN_FRACTION,
+    LensModel,
+    ModelChoice,
+    choose_model,
+    held_out_error,
+    parse_model,
+)
 from stereofas_ros.calibration.quality import (
     DEFAULT_GATES,
     QualityGates,
@@ -61,6 +70,7 @@ from stereofas_ros.calibration.zhang import (
     calibrate_mono,
     calibrate_stereo,
     calibrate_views,
+    image_size_of,
     optical_frame,
 )
 
@@ -76,6 +86,8 @@ __all__ = [
     'EXTRINSICS_FILE',
     'Footprint',
     'HEADER_H',
+    'LensModel',
+    'ModelChoice',
     'MonoResult',
     'PANEL_H',
     'PANEL_W',
@@ -83,6 +95,7 @@ __all__ = [
     'REPORT_FILE',
     'SUMMARY_FILE',
     'StereoResult',
+    'UNCERTAIN_FRACTION',
     'WORSE_RATIO',
     'board_coordinates',
     'board_pose_sequence',
@@ -91,10 +104,14 @@ __all__ = [
     'calibrate_views',
     'calibration_problems',
     'canonical_order',
+    'choose_model',
     'correct_eccentricity',
+    'held_out_error',
+    'image_size_of',
     'jacobian_at',
     'make_board',
     'optical_frame',
+    'parse_model',
     'points_coverage',
     'project_board',
     'read_summary',

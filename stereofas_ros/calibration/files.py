@@ -16,6 +16,7 @@ from typing import Any
 import cv2
 import yaml
 
+from stereofas_ros.calibration.lens_model import UNCERTAIN_FRACTION
 from stereofas_ros.calibration.report import render_report
 from stereofas_ros.calibration.results import CalibrationResults
 from stereofas_ros.camera import save_camera_model, save_extrinsics
@@ -39,12 +40,24 @@ def read_summary(out_dir: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def summary_dict(results: CalibrationResults) -> dict[str, Any]:
-    """``<name>: {rms, views, ...}`` per camera and ``stereo: {rms, pairs, ...}``."""
+    """``<name>: {rms, views, ...}`` per camera and ``stereo: {rms, pairs, ...}``.
+
+    Per camera also ``model`` (the distortion model chosen, why, the held-out errors),
+    ``std`` (each estimated parameter's standard deviation), ``warnings`` (parameters whose
+    std is above ``uncertainty_warning_fraction`` of their value) and ``skipped`` (each
+    image without a board, by name, with the detector's reason).
+    """
     out: dict[str, Any] = {}
     for name, m in results.mono.items():
         out[name] = {'rms': round(m.rms, 6), 'views': m.views, 'rejected': len(m.rejected),
                      'coverage': round(m.coverage, 4), 'width': m.camera.width,
                      'height': m.camera.height, 'passed_gates': m.passed_gates}
+        if m.model is not None:
+            out[name]['model'] = m.model.as_dict()
+        out[name]['std'] = {k: float(f'{v:.4g}') for k, v in m.std.items()}
+        out[name]['uncertainty_warning_fraction'] = UNCERTAIN_FRACTION
+        out[name]['warnings'] = list(m.warnings)
+        out[name]['skipped'] = dict(m.skipped)
     if results.stereo is not None:
         s = results.stereo
         out['stereo'] = {'rms': round(s.rms, 6), 'pairs': len(s.pairs),

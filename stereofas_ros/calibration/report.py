@@ -1,4 +1,5 @@
-"""The calibration report image: per camera, the per-view errors and the coverage of the
+"""The calibration report image: per camera, the distortion model and the parameters'
+standard deviations (uncertain ones in red), the per-view errors and the coverage of the
 image by the detected points."""
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereofas_ros.calibration.lens_model import UNCERTAIN_FRACTION
 from stereofas_ros.calibration.quality import QualityGates
 from stereofas_ros.calibration.results import CalibrationResults, MonoResult
 from stereofas_ros.errors import CalibrationError
@@ -35,14 +37,30 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.45,
     cv2.putText(img, text, org, _FONT, scale, color, thick, cv2.LINE_AA)
 
 
+def _model_line(m: MonoResult) -> str:
+    """The distortion model, its held-out error and the parameters' standard deviations."""
+    head = 'model ?'
+    if m.model is not None:
+        held = m.model.held_out_px.get(m.model.model.value, float('nan'))
+        how = 'forced' if m.model.forced else 'chosen'
+        head = f'model {m.model.model.value} ({how}, held-out {held:.3f} px)'
+    std = ' '.join(f'{k} {v:.2g}' for k, v in m.std.items())
+    return f'{head}; std {std}'
+
+
 def _bar_panel(m: MonoResult, max_rms: float) -> np.ndarray:
     img = np.full((PANEL_H, PANEL_W, 3), 255, np.uint8)
     status = 'gates passed' if m.passed_gates else 'GATES FAILED'
     _text(img, f'{m.name}: per-view RMS reprojection error (px)  -  {status}', (10, 22), 0.5,
           _INK if m.passed_gates else _REJECTED, 1)
     _text(img, f'RMS {m.rms:.3f} px, {m.views} views kept, {len(m.rejected)} rejected,'
-          f' {len(m.not_found)} without board', (10, 42))
-    x0, y0, x1, y1 = 50, 60, PANEL_W - 15, PANEL_H - 40
+          f' {len(m.not_found)} without board', (10, 40))
+    _text(img, _model_line(m), (10, 56), 0.38)
+    if m.warnings:
+        names = ', '.join(w.split(' ', 1)[0] for w in m.warnings)
+        _text(img, f'uncertain (std > {UNCERTAIN_FRACTION:.0%} of value): {names}', (10, 70),
+              0.38, _REJECTED)
+    x0, y0, x1, y1 = 50, 78, PANEL_W - 15, PANEL_H - 40
     errs = np.array(m.per_view_errors, np.float64)
     kept_errs = errs[list(m.kept)] if m.kept else np.zeros(0)
     # scaled to the kept views; a rejected view's taller bar is clipped and labelled

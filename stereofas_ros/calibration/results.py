@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stereofas_ros.calibration.lens_model import ModelChoice
 from stereofas_ros.calibration.quality import QualityGates
 from stereofas_ros.camera import CameraModel, Extrinsics
 
@@ -23,7 +24,11 @@ class MonoResult:
     std_intrinsics: standard deviations of (fx, fy, cx, cy) in px (OpenCV's estimate; it
     stays small for degenerate, fronto-parallel data). max_tilt_deg: the largest angle
     between a kept view's board normal and the optical axis; normal_spread_deg: the largest
-    angle between two kept views' normals.
+    angle between two kept views' normals. model: the distortion model used and why.
+    std: the standard deviation of each estimated parameter (fx, fy, cx, cy px, the
+    distortion terms). warnings: parameters whose std is above
+    ``lens_model.UNCERTAIN_FRACTION`` of their value. skipped: label -> reason of each
+    image without a board (not used); labels: a name per input view (file names).
     """
 
     camera: CameraModel
@@ -41,6 +46,11 @@ class MonoResult:
     normal_spread_deg: float
     passed_gates: bool
     reasons: tuple[str, ...]
+    model: ModelChoice | None = None
+    std: Mapping[str, float] = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+    skipped: Mapping[str, str] = field(default_factory=dict)
+    labels: tuple[str, ...] = ()
 
     @property
     def name(self) -> str:

@@ -1,9 +1,11 @@
 """Camera calibration: Zhang mono calibration with quality gates, and stereo extrinsics.
 
-- :func:`calibrate_mono`: ``cv2.calibrateCamera`` (plumb_bob, 5 coefficients) on the views in
-  which a board was detected, with per-view reprojection errors, iterative rejection of
-  outlier views (RMS above ``reject_k`` x the median, and above ``reject_floor_px``), and
-  quality gates (:class:`QualityGates`: views, coverage of the image, RMS, degenerate poses,
+- :func:`calibrate_mono`: ``cv2.calibrateCamera`` on the views in which a board was detected
+  (images without one are skipped, those with one must share one size), with the
+  distortion model chosen by the held-out error or forced (``lens_model``), per-view
+  reprojection errors, iterative rejection of outlier views (RMS above ``reject_k`` x the
+  median, and above ``reject_floor_px``), per-parameter standard deviations, and quality
+  gates (:class:`QualityGates`: views, coverage of the image, RMS, degenerate poses,
   the focal length's standard deviation). A failed gate does not raise: the result says
   ``passed_gates=False`` and why, so a caller can show it; ``write_calibration`` refuses
   to write it.
@@ -27,6 +29,20 @@ import cv2
 import numpy as np
 
 from stereofas_ros.calibration.boards import Detection
+from stereofas_ros.calibration.lens_model import (
+    AUTO_CHAIN,
+    CRITERIA,
+    STD_NAMES,
+    LensModel,
+    calibrate,
+    choose_model,
+    joint_flags,
+    parameter_std,
+    parse_model,
+    radial_reach,
+    uncertainty_warnings,
+    unobservable_terms,
+)
 from stereofas_ros.calibration.quality import (
     DEFAULT_GATES,
     QualityGates,
@@ -47,7 +63,7 @@ from stereofas_ros.camera import (
 )
 from stereofas_ros.errors import CalibrationError
 
-_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+_LISTED = 12  # files named per image size in the mixed-sizes error
 
 
 def optical_frame(name: str) -> str:
@@ -67,73 +83,94 @@ def _camera_model(K: np.ndarray, D: np.ndarray, size: tuple[int, int], name: str
     intr = Intrinsics(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
                       int(size[0]), int(size[1]))
     d = np.asarray(D, np.float64).ravel()
-    coeffs = tuple(float(x) for x in np.concatenate([d, np.zeros(5)])[:5])
-    model = CameraModel(intr, Distortion(DistortionModel.PLUMB_BOB, coeffs), name=name)
+    # OpenCV gives 5 coefficients, 8 with CALIB_RATIONAL_MODEL
+    kind = DistortionModel.RATIONAL_POLYNOMIAL if d.size >= 8 else DistortionModel.PLUMB_BOB
+    coeffs = tuple(float(x) for x in np.concatenate([d, np.zeros(8)])[:kind.n_coeffs])
+    model = CameraModel(intr, Distortion(kind, coeffs), name=name)
     model.validate()
     return model
 
 
-def _calibrate(obj: list[np.ndarray], img: list[np.ndarray], size: tuple[int, int],
-               flags: int) -> Any:  # cv2.calibrateCameraExtended's tuple
-    try:
-        out = cv2.calibrateCameraExtended(obj, img, size, None, None, flags=flags,
-                                          criteria=_CRITERIA)
-    except cv2.error as exc:
-        raise CalibrationError(f'expected cv2.calibrateCamera to converge, got: '
-                               f'{exc.msg.strip()}') from None
-    rms, K, D = out[0], out[1], out[2]
-    if not (np.isfinite(rms) and np.all(np.isfinite(K)) and np.all(np.isfinite(D))
-            and K[0, 0] > 0 and K[1, 1] > 0):
-        raise CalibrationError(f'expected a finite calibration, got rms={rms}, K={K.ravel()}')
-    return out
+def image_size_of(detections: Sequence[Detection], labels: Sequence[str], name: str
+                  ) -> tuple[int, int]:
+    """The one (width, height) of the images in which the board was found; raises
+    :class:`CalibrationError` naming the files of each size if they differ (images without a
+    board do not count: they are skipped whatever their size)."""
+    by_size: dict[tuple[int, int], list[str]] = {}
+    for d, label in zip(detections, labels, strict=True):
+        if d.ok and d.image_size is not None:
+            by_size.setdefault((int(d.image_size[0]), int(d.image_size[1])), []).append(label)
+    if len(by_size) == 1:
+        return next(iter(by_size))
+    if not by_size:
+        raise CalibrationError(f'{name}: expected the board in at least 3 images, got none')
+    parts = []
+    for (w, h), files in sorted(by_size.items(), key=lambda kv: -len(kv[1])):
+        more = f' and {len(files) - _LISTED} more' if len(files) > _LISTED else ''
+        parts.append(f'{w}x{h}: {", ".join(files[:_LISTED])}{more}')
+    raise CalibrationError(f'{name}: expected one image size over the images with a board, got'
+                           f' {len(by_size)} sizes: ' + '; '.join(parts))
 
 
 def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] | None = None,
                    *, name: str = 'camera', gates: QualityGates = DEFAULT_GATES,
-                   reject_k: float = 3.0, reject_floor_px: float = 0.3, flags: int = 0
-                   ) -> MonoResult:
+                   reject_k: float = 3.0, reject_floor_px: float = 0.3, flags: int = 0,
+                   model: str | LensModel | None = None,
+                   labels: Sequence[str] | None = None) -> MonoResult:
     """Calibrate one camera from board detections (one per image, found or not).
 
-    image_size: (width, height); default: the detections'. flags: extra
-    ``cv2.calibrateCamera`` flags (default 0: fx, fy, cx, cy, k1, k2, p1, p2, k3).
+    image_size: (width, height); default: that of the images with a board (which must all
+    have one size; images without a board are skipped, whatever their size). labels: a
+    name per image (file names) for the messages and ``skipped``; default 'view <i>'.
+    model: the distortion model (:class:`LensModel` or its name); None / 'auto': chosen by
+    the held-out error (:func:`choose_model`). flags: extra ``cv2.calibrateCamera`` flags.
     Raises :class:`CalibrationError` only when no calibration can be computed at all (fewer
-    than 3 views, a numerical failure: then with the degenerate-pose reason if that is why);
-    otherwise gates that fail are listed in ``reasons``.
+    than 3 views, a numerical failure: then with the degenerate-pose reason if that is why;
+    mixed image sizes); otherwise gates that fail are listed in ``reasons``.
     """
     if not detections:
         raise CalibrationError(
             f'{name}: expected at least {gates.min_views} views (min_views; 3 to calibrate at'
             ' all), got 0 views')
+    labels = list(labels) if labels is not None else [f'view {i}' for i in
+                                                      range(len(detections))]
+    if len(labels) != len(detections):
+        raise CalibrationError(f'{name}: expected a label per view, got {len(labels)} for'
+                               f' {len(detections)}')
+    forced = parse_model(model)
     found = [i for i, d in enumerate(detections) if d.ok and len(d) >= 4]
     not_found = tuple(i for i in range(len(detections)) if i not in set(found))
+    skipped = {labels[i]: detections[i].reason or 'board not found' for i in not_found}
+    if len(found) < 3:
+        raise CalibrationError(
+            f'{name}: board found in {len(found)} of {len(detections)} images; expected at'
+            f' least 3 to calibrate (and {gates.min_views} views to pass the gates)')
     if image_size is None:
-        sizes = {d.image_size for d in detections if d.image_size is not None}
-        if len(sizes) != 1:
-            raise CalibrationError(
-                f'{name}: expected one image size over all views, got {sorted(sizes)}')
-        image_size = sizes.pop()
+        image_size = image_size_of(detections, labels, name)
     size = (int(image_size[0]), int(image_size[1]))
     for i in found:
         s = detections[i].image_size
         if s is not None and tuple(s) != size:
             raise CalibrationError(
-                f'{name}: expected every image to be {size[0]}x{size[1]}, got view {i} at'
+                f'{name}: expected every image to be {size[0]}x{size[1]}, got {labels[i]} at'
                 f' {s[0]}x{s[1]}')
-    if len(found) < 3:
-        raise CalibrationError(
-            f'{name}: board found in {len(found)} of {len(detections)} images; expected at'
-            f' least 3 to calibrate (and {gates.min_views} views to pass the gates)')
 
     obj = {i: np.asarray(detections[i].object_points, np.float32).reshape(-1, 1, 3)
            for i in found}
     img = {i: np.asarray(detections[i].points, np.float32).reshape(-1, 1, 2) for i in found}
+    # outliers against the richest model the views determine (a too simple one leaves
+    # systematic errors at the image border that would reject the border views)
+    unobs = unobservable_terms(len(found), radial_reach([img[i] for i in found], size))
+    richest = [m for m in AUTO_CHAIN if not (m is LensModel.K1K2P and 'p1, p2' in unobs)
+               and not (m is LensModel.FULL and 'k3' in unobs)][-1]
+    reject_model = forced or richest
+    reject_flags = reject_model.flags | flags
     kept = list(found)
     rejected: list[int] = []
     try:
         while True:
-            out = _calibrate([obj[i] for i in kept], [img[i] for i in kept], size, flags)
-            rms, K, D, rvecs, tvecs, std_in, _, per_view = out
-            errs = np.asarray(per_view, np.float64).ravel()
+            out = calibrate([obj[i] for i in kept], [img[i] for i in kept], size, reject_flags)
+            errs = np.asarray(out[7], np.float64).ravel()
             med = float(np.median(errs))
             worst = int(np.argmax(errs))
             if (len(kept) > 3 and len(rejected) < len(found) // 3
@@ -141,12 +178,16 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
                 rejected.append(kept.pop(worst))
                 continue
             break
+        choice, out = choose_model([obj[i] for i in kept], [img[i] for i in kept], size,
+                                   forced, flags, known={reject_model: out})
     except CalibrationError as exc:
         h_tilt = float(np.nanmax([view_tilt_deg(detections[i]) for i in found]))
         if h_tilt < gates.min_tilt_deg:
             raise CalibrationError(
                 f'{name}: {fronto_parallel_reason(len(found), h_tilt, gates)}') from None
         raise CalibrationError(f'{name}: {exc}') from None
+    rms, K, D, rvecs, tvecs, std_in, _, per_view = out
+    errs = np.asarray(per_view, np.float64).ravel()
     camera = _camera_model(K, D, size, name)
     errors = [float('nan')] * len(detections)
     poses: dict[int, Extrinsics] = {}
@@ -166,6 +207,10 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
     std4 = ((float(std[0]), float(std[1]), float(std[2]), float(std[3])) if std.size >= 4
             else (float('nan'),) * 4)
     rel = max(std4[0] / camera.intrinsics.fx, std4[1] / camera.intrinsics.fy)
+    std = parameter_std(choice.model, std_in, flags)
+    i0 = camera.intrinsics
+    values = {'fx': i0.fx, 'fy': i0.fy, 'cx': i0.cx, 'cy': i0.cy,
+              **dict(zip(STD_NAMES[4:], camera.distortion.coeffs, strict=False))}
     reasons = mono_gate_reasons(
         gates, images=len(detections), found=len(found), kept=len(kept),
         rejected=len(rejected), coverage=coverage, rms=rms, max_tilt_deg=max_tilt,
@@ -176,7 +221,9 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
         coverage_cells=cells, poses=poses,
         points={i: img[i].reshape(-1, 2) for i in kept + rejected},
         std_intrinsics=std4, max_tilt_deg=max_tilt, normal_spread_deg=spread,
-        passed_gates=not reasons, reasons=tuple(reasons))
+        passed_gates=not reasons, reasons=tuple(reasons), model=choice, std=std,
+        warnings=tuple(uncertainty_warnings(values, std)), skipped=skipped,
+        labels=tuple(labels))
 
 
 def _common(a: Detection, b: Detection) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
@@ -199,7 +246,8 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
     A pair counts if the board was found in both images (ChArUco: on the corners both saw)
     and, given :class:`MonoResult` s, neither view was rejected as a mono outlier. The mono
     intrinsics are held fixed (``CALIB_FIX_INTRINSIC``); ``refine=True`` then refines
-    intrinsics and extrinsics jointly from there. Frames: parent = the second camera's
+    intrinsics and extrinsics jointly from there (keeping the mono results' distortion
+    models, see :func:`joint_flags`). Frames: parent = the second camera's
     optical frame, child = the first's.
     """
     cam1 = first.camera if isinstance(first, MonoResult) else first
@@ -234,7 +282,7 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
         try:
             return cv2.stereoCalibrateExtended(
                 o, p1, p2, K1.copy(), D1.copy(), K2.copy(), D2.copy(), size, R0.copy(),
-                T0.copy(), flags=flags, criteria=_CRITERIA)
+                T0.copy(), flags=flags, criteria=CRITERIA)
         except cv2.error as exc:
             raise CalibrationError(f'stereo {cam1.name}->{cam2.name}: expected'
                                    f' cv2.stereoCalibrate to converge, got: {exc.msg.strip()}'
@@ -250,8 +298,10 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
         rejected.append(idx.pop(worst))
     rms, R, T = out[0], out[5], out[6]
     if refine:
-        out = run(idx, cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS,
-                  out[1], out[2], out[3], out[4], R, T)
+        models = [m.model.model if isinstance(m, MonoResult) and m.model is not None
+                  else LensModel.FULL for m in (first, second)]
+        out = run(idx, cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS
+                  | joint_flags(*models), out[1], out[2], out[3], out[4], R, T)
         rms, R, T = out[0], out[5], out[6]
         errs = np.asarray(out[11], np.float64).reshape(len(idx), -1).max(axis=1)
         cam1 = _camera_model(out[1], out[2], (cam1.width, cam1.height), cam1.name)
@@ -270,23 +320,30 @@ def calibrate_views(first: Sequence[Detection], second: Sequence[Detection] | No
                     *, names: tuple[str, str] = ('ir', 'rgb'),
                     image_sizes: Sequence[tuple[int, int] | None] = (None, None),
                     gates: QualityGates = DEFAULT_GATES, refine_stereo: bool = False,
-                    reject_k: float = 3.0, flags: int = 0) -> CalibrationResults:
+                    reject_k: float = 3.0, flags: int = 0,
+                    model: str | LensModel | None = None,
+                    labels: Sequence[Sequence[str] | None] = (None, None)
+                    ) -> CalibrationResults:
     """Mono calibration of one or two cameras and, with two, their extrinsics.
 
     ``first[i]`` and ``second[i]`` are detections of the same board pose (a synchronised
-    pair). Returns the results with their gates (see :class:`QualityGates`); raises
-    :class:`CalibrationError` only if a calibration cannot be computed at all.
+    pair); ``labels``: their file names (see :func:`calibrate_mono`); ``model``: the
+    distortion model of both (None: chosen per camera). Returns the results with their
+    gates (see :class:`QualityGates`); raises :class:`CalibrationError` only if a
+    calibration cannot be computed at all.
     """
     if second is not None and len(second) != len(first):
         raise CalibrationError(
             f'expected as many second views as first views, got {len(second)} and'
             f' {len(first)}')
     mono = {names[0]: calibrate_mono(first, image_sizes[0], name=names[0], gates=gates,
-                                     reject_k=reject_k, flags=flags)}
+                                     reject_k=reject_k, flags=flags, model=model,
+                                     labels=labels[0])}
     stereo = None
     if second is not None:
         mono[names[1]] = calibrate_mono(second, image_sizes[1], name=names[1], gates=gates,
-                                        reject_k=reject_k, flags=flags)
+                                        reject_k=reject_k, flags=flags, model=model,
+                                        labels=labels[1])
         pairs = list(zip(first, second, strict=True))
         stereo = calibrate_stereo(mono[names[0]], mono[names[1]], pairs,
                                   refine=refine_stereo, gates=gates, reject_k=reject_k)

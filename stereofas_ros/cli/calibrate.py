@@ -6,8 +6,12 @@ of a calibration board.
 
 Writes ``DIR/<name>.yaml`` per camera (ROS camera_info YAML), ``DIR/extrinsics.yaml``
 (T_second_from_first: X_second = R X_first + t, metres) with two image sets,
-``DIR/summary.yaml`` and ``DIR/report.png``. Pairs are matched by sorted file name; a pair
-counts for the extrinsics only if the board was found in both images. A calibration that
+``DIR/summary.yaml`` and ``DIR/report.png``. Every image is first searched for the board:
+images without one (or unreadable) are skipped and named in the output and in summary.yaml;
+the images with a board must all have one size (else the files of each size are named).
+Pairs are matched by sorted file name; a pair counts for the extrinsics only if the board
+was found in both images. The distortion model is chosen by the held-out error unless
+``--model`` forces one. A calibration that
 fails its quality gates, or is worse than the one already in DIR, is refused (exit code 2,
 nothing written) unless ``--force``; every file replaced is kept as ``<file>.bak``.
 """
@@ -27,6 +31,7 @@ from stereofas_ros.calibration import (
     BoardKind,
     CalibrationResults,
     Detection,
+    LensModel,
     QualityGates,
     calibrate_views,
     make_board,
@@ -78,6 +83,10 @@ def add_parser(sub) -> None:
     p.add_argument('--refine-stereo', action='store_true',
                    help='refine intrinsics and extrinsics jointly after the fixed-intrinsics'
                    ' stereo step')
+    p.add_argument('--model', default='auto', choices=['auto', *[m.value for m in LensModel]],
+                   help='distortion model: auto (default: k1,k2, then p1,p2 and k3 only when'
+                   ' the leave-one-view-out error drops and the views determine them),'
+                   ' k1k2, k1k2p (+ tangential), full (+ k3), rational (+ k4..k6)')
     p.add_argument('--force', action='store_true',
                    help='write even if the gates fail or the result is worse than the'
                    f' existing one (RMS > {WORSE_RATIO:g} x); the old files stay as .bak')
@@ -106,15 +115,19 @@ def load_image(path: Path) -> np.ndarray:
 
 
 def detect_all(board, paths: list[Path], name: str) -> list[Detection]:
+    """The board searched in every image; an image that cannot be read, or holds no board,
+    is a not-found detection with its reason (skipped by the calibration)."""
     dets = []
     for p in paths:
-        d = board.detect(load_image(p))
-        dets.append(d)
+        try:
+            dets.append(board.detect(load_image(p)))
+        except ImageFormatError as exc:
+            dets.append(Detection.failed(f'not an image: {exc}'))
     found = sum(d.ok for d in dets)
     print(f'{name}: board found in {found} of {len(paths)} images')
     for p, d in zip(paths, dets, strict=True):
         if not d.ok:
-            print(f'  {p.name}: {d.reason}')
+            print(f'  skipped {p.name}: {d.reason}')
     return dets
 
 
@@ -138,6 +151,13 @@ def print_results(results: CalibrationResults, files: dict[str, list[Path]]) -> 
         print(f'{name}: RMS {m.rms:.4f} px over {m.views} views, coverage {m.coverage:.0%},'
               f' fx {i.fx:.3f} fy {i.fy:.3f} cx {i.cx:.3f} cy {i.cy:.3f},'
               f' D {[round(x, 6) for x in c.distortion.coeffs]}')
+        if m.model is not None:
+            print(f'  model {m.model.reason}')
+        print('  std ' + ', '.join(f'{k} {v:.3g}' for k, v in m.std.items()))
+        for w in m.warnings:
+            print(f'  warning: {w}')
+        if m.skipped:
+            print(f'  skipped (no board): {", ".join(m.skipped)}')
         for k in m.rejected:
             print(f'  rejected outlier view {files[name][k].name}:'
                   f' {m.per_view_errors[k]:.3f} px')
@@ -176,7 +196,8 @@ def run(args) -> int:
     if two:
         second = detect_all(board, files[second_name], second_name)
     results = calibrate_views(first, second, names=(first_name, second_name), gates=gates,
-                              refine_stereo=args.refine_stereo)
+                              refine_stereo=args.refine_stereo, model=args.model,
+                              labels=[[p.name for p in files[n]] for n in files])
     print_results(results, files)
     written = write_calibration(args.out_dir, results, force=args.force)
     if not results.passed_gates:

@@ -2,9 +2,10 @@
 the speckle reference capture, as services.
 
 Services (std_srvs/Trigger): ``calibration/capture`` (the next synchronised RGB + IR pair;
-kept if the board is found in both), ``calibration/calibrate`` (mono + stereo; pushes the
-result to the driver through ``ir/set_camera_info`` and ``rgb/set_camera_info``, then writes
-the YAMLs and publishes ``extrinsics/ir_to_rgb``), ``calibration/reset`` and
+kept if the board is found in both and the images have the size of the views kept so far),
+``calibration/calibrate`` (mono + stereo, with the distortion ``model``; pushes the result
+to the driver through ``ir/set_camera_info`` and ``rgb/set_camera_info``, then writes the
+YAMLs and publishes ``extrinsics/ir_to_rgb``), ``calibration/reset`` and
 ``calibration/capture_reference`` (averages N speckle frames of a wall at z0 into the
 reference image and writes the projector YAML). A calibration that fails its quality gates
 leaves every file as it was.
@@ -43,6 +44,7 @@ from std_srvs.srv import Trigger
 
 from stereofas_ros.calibration import (
     BoardKind,
+    LensModel,
     QualityGates,
     calibrate_views,
     calibration_problems,
@@ -74,6 +76,8 @@ SPECS = [
     Param('board_ring', True, 'circles are rings (the paper board)'),
     Param('min_views', 10, 'views a calibration needs (quality gate)', range=(3, 1000)),
     Param('max_rms_px', 1.0, 'largest accepted reprojection RMS (px)', range=(0.01, 10.0)),
+    Param('model', 'auto', 'distortion model: auto (chosen by the leave-one-view-out error),'
+          ' k1k2, k1k2p, full, rational', choices=('auto', *(m.value for m in LensModel))),
     Param('force', False, 'write even a calibration that fails its gates (keeps .bak)'),
     Param('output_dir', '', 'where calibrations are written; empty:'
           ' $ROS_HOME/stereofas_calibration'),
@@ -243,11 +247,22 @@ class CalibrationService(Node):
             return resp
         try:
             board = self.board()
-            found = {}
-            for stream, msg in zip(('ir', 'rgb'), got, strict=True):
-                img = image_to_numpy(msg)
-                self.sizes[stream] = (img.shape[1], img.shape[0])
-                found[stream] = board.detect(img)
+            images = {s: image_to_numpy(msg) for s, msg in zip(('ir', 'rgb'), got, strict=True)}
+        except StereofasError as exc:
+            resp.success, resp.message = False, f'capture failed: {exc}'
+            return resp
+        sizes = {s: (img.shape[1], img.shape[0]) for s, img in images.items()}
+        changed = [f'{s} {sizes[s][0]}x{sizes[s][1]}, the earlier views'
+                   f' {self.sizes[s][0]}x{self.sizes[s][1]}' for s in sizes
+                   if self.views and self.sizes.get(s) != sizes[s]]
+        if changed:
+            resp.success = False
+            resp.message = (f'capture refused: expected the size of the earlier views, got'
+                            f' {"; ".join(changed)} (calibration/reset to start over at the new'
+                            f' size); {len(self.views)} views kept')
+            return resp
+        try:
+            found = {s: board.detect(img) for s, img in images.items()}
         except StereofasError as exc:
             resp.success, resp.message = False, f'capture failed: {exc}'
             return resp
@@ -256,6 +271,7 @@ class CalibrationService(Node):
             resp.success = False
             resp.message = f'board not found ({"; ".join(missing)}); {len(self.views)} views kept'
             return resp
+        self.sizes = sizes
         self.views.append((found['ir'], found['rgb']))
         cover = {s: points_coverage([v[i].points for v in self.views], self.sizes[s])[0]
                  for i, s in enumerate(('ir', 'rgb'))}
@@ -271,7 +287,7 @@ class CalibrationService(Node):
             results = calibrate_views([v[0] for v in self.views], [v[1] for v in self.views],
                                       names=('ir', 'rgb'),
                                       image_sizes=(self.sizes.get('ir'), self.sizes.get('rgb')),
-                                      gates=gates)
+                                      gates=gates, model=self.p['model'])
             problems = calibration_problems(self.output_dir, results)
             if problems and not self.p['force']:
                 raise StereofasError('refused, nothing written: ' + '; '.join(problems))
@@ -300,10 +316,14 @@ class CalibrationService(Node):
             ext, stamp=self.get_clock().now().nanoseconds))
         m = results.mono
         resp.success = True
-        resp.message = (f'ir rms {m["ir"].rms:.3f} px ({m["ir"].views} views), rgb rms'
-                        f' {m["rgb"].rms:.3f} px ({m["rgb"].views} views), stereo rms'
+        views = {s: f'{m[s].views} views, model {m[s].model.model.value if m[s].model else "?"}'
+                 for s in STREAMS}
+        resp.message = (f'ir rms {m["ir"].rms:.3f} px ({views["ir"]}), rgb rms'
+                        f' {m["rgb"].rms:.3f} px ({views["rgb"]}), stereo rms'
                         f' {stereo.rms:.3f} px; wrote '
                         + ', '.join(str(p) for p in paths.values()))
+        for w in [f'{s}: {w}' for s in STREAMS for w in m[s].warnings]:
+            self.get_logger().warning(f'calibration: {w}')
         return resp
 
     def _driver_would_refuse(self, stream: str, info: CameraInfo, current: CameraInfo) -> str:

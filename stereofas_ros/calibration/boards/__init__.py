@@ -14,11 +14,17 @@ Boards (frozen dataclasses, each with a pure ``object_points()`` and ``detect(im
 - :class:`CharucoBoard`: ``squares_x`` x ``squares_y`` squares with ArUco markers (OpenCV's
   ``cv2.aruco``, present in opencv-python-headless 5.1's main module); partial views count.
 
-Each detector tries several ways (blob normalisation windows and polarities, OpenCV's grid
-finders and the lattice finder, OpenCV's own blob detector as a fallback; ChArUco markers on
-the image upsampled 2x and 3x) and keeps the answer that fits a homography best (ChArUco:
-with the most corners); the canonical labelling, the eccentricity correction and the saddle
-refinement apply to whichever wins.
+Each board has several named detectors (``board.methods``; ``detect(image, methods=...)``
+runs a subset): circle grids ``blobs`` (our sub-pixel blobs of both polarities and two
+normalisation windows, OpenCV's grid finders on them and the lattice finder) and ``opencv``
+(OpenCV's ``findCirclesGrid`` on its own blob detectors, one tuned to the image size and its
+default one, both polarities, with and without clustering); chessboards ``sb``
+(``findChessboardCornersSB``) and ``classic`` (``findChessboardCorners`` + ``cornerSubPix``);
+ChArUco ``opencv`` (OpenCV's default parameters) and ``upsampled`` (sub-pixel markers on the
+image upsampled 1x, 2x, 3x). Every answer is labelled canonically and the one that fits the
+board's homography best (ChArUco: with the most corners) is kept (``candidates``); the
+eccentricity correction and the saddle refinement apply to whichever wins, and
+``Detection.method`` names it.
 
 A detector returns a :class:`Detection`: ``ok``, the image points ordered as the object
 points it lists, the board point ids (ChArUco) and, when not ok, the ``reason``.
@@ -44,7 +50,8 @@ signed distance to the pattern's edges (exact anti-aliasing of edges, no samplin
 
 Modules: ``base`` (:class:`BoardKind`, :class:`Detection`, grey conversions), the board
 families ``circle_grid``, ``chessboard``, ``charuco``, and ``factory`` (:data:`Board`,
-:func:`make_board`); the detection helpers they share: ``ordering`` (grid symmetries, the
+:func:`make_board`); the detection helpers they share: ``candidates`` (the choice among
+detectors), ``ordering`` (grid symmetries, the
 canonical labelling, the homography Jacobian and residual), ``circles`` (blob centres,
 OpenCV's grid finders, the eccentricity correction), ``lattice`` (a grid finder for strongly
 foreshortened views), ``saddle`` (corner refinement); ``antialias`` and ``render`` (the

@@ -29,6 +29,8 @@ class Detection:
     (N, 3) float32 metres (the board points seen, z = 0). ids: (N,) int32 indices of those
     points in ``board.object_points()`` (always set when ok; for full-grid boards it is
     ``arange(N)``). reason: why not, when not ok ('board not found', 'partial: ...').
+    method: the detector whose answer was kept (``boards.candidates``: 'blobs', 'opencv',
+    'classic', 'sb', ...).
     """
 
     ok: bool
@@ -37,6 +39,7 @@ class Detection:
     ids: np.ndarray | None = None
     reason: str = ''
     image_size: tuple[int, int] | None = None  # (width, height) of the image searched
+    method: str = ''
 
     @classmethod
     def failed(cls, reason: str, image_size: tuple[int, int] | None = None) -> Detection:

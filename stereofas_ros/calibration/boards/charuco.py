@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,9 +13,18 @@ import numpy as np
 
 from stereofas_ros.calibration.boards.antialias import Footprint, checker_coverage
 from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_float, to_gray_u8
-from stereofas_ros.calibration.boards.ordering import homography_residual, jacobian_at
+from stereofas_ros.calibration.boards.candidates import (
+    Candidate,
+    best_candidate,
+    check_methods,
+    make_candidate,
+)
+from stereofas_ros.calibration.boards.ordering import jacobian_at
 from stereofas_ros.calibration.boards.saddle import refine_saddle
 from stereofas_ros.errors import CalibrationError
+
+CHARUCO_METHODS = ('opencv', 'upsampled')
+"""The ChArUco detectors (see :meth:`CharucoBoard.detect`)."""
 
 _ARUCO_DICTS = {name[5:]: getattr(cv2.aruco, name) for name in dir(cv2.aruco)
                 if name.startswith('DICT_')} if hasattr(cv2, 'aruco') else {}
@@ -60,6 +70,11 @@ class CharucoBoard:
             )
 
     @property
+    def methods(self) -> tuple[str, ...]:
+        """The names of the detectors :meth:`detect` chooses among."""
+        return CHARUCO_METHODS
+
+    @property
     def kind(self) -> BoardKind:
         return BoardKind.CHARUCO
 
@@ -86,9 +101,11 @@ class CharucoBoard:
         return b
 
     @functools.cached_property
-    def _detectors(self) -> list[tuple[Any, int]]:  # (cv2.aruco.CharucoDetector, upsampling)
-        """(detector, upsampling) pairs tried by :meth:`detect`: OpenCV's marker detector on
-        the image and on the image upsampled 2x and 3x. A tilted board's marker cells are
+    def _detectors(self) -> list[tuple[str, Any, int]]:
+        """(method, cv2.aruco.CharucoDetector, upsampling) tried by :meth:`detect`:
+        ``opencv``, OpenCV's detector with its default parameters on the image, and
+        ``upsampled``, OpenCV's marker detector with sub-pixel marker corners on the image
+        and on the image upsampled 2x and 3x. A tilted board's marker cells are
         ~1.5-2 px at 0.5 m on the paper's rig (a 15 mm 4x4 marker is 6 cells): too few for
         the contour approximation and the bit sampling, so most markers of the far side
         are missed and the corners between them (each needs two adjacent markers) are
@@ -99,8 +116,9 @@ class CharucoBoard:
         params = cv2.aruco.DetectorParameters()
         params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
         params.perspectiveRemovePixelPerCell = 8  # decodes small, foreshortened markers
-        return [(cv2.aruco.CharucoDetector(self.cv_board, cv2.aruco.CharucoParameters(),
-                                           params), up) for up in (1, 2, 3)]
+        return [('opencv', cv2.aruco.CharucoDetector(self.cv_board), 1)] + [
+            ('upsampled', cv2.aruco.CharucoDetector(self.cv_board, cv2.aruco.CharucoParameters(),
+                                                    params), up) for up in (1, 2, 3)]
 
     def object_points(self) -> np.ndarray:
         """((sx - 1) (sy - 1), 3) float32 chessboard corners by id, metres."""
@@ -200,40 +218,38 @@ class CharucoBoard:
                     pts, ids = pts[good], ids[good]
         return ids, pts, n_markers
 
-    def detect(self, image: np.ndarray) -> Detection:
+    def detect(self, image: np.ndarray, methods: Sequence[str] | None = None) -> Detection:
         """ArUco markers, then the interpolated and sub-pixel refined ChArUco corners.
 
-        The detectors of ``_detectors`` are tried (the image and its 2x and 3x
-        upsamplings) until one decodes every marker; the corners are refined to the saddle
+        The detectors of ``_detectors`` (``methods``, default all of
+        :data:`CHARUCO_METHODS`) are tried (``upsampled``: the image and its 2x and 3x
+        upsamplings until one decodes every marker); the corners are refined to the saddle
         points, and of the answers the one with the most corners is kept, of equal counts
         the one whose corners fit a homography best."""
+        run = check_methods(methods, CHARUCO_METHODS)
         g = to_gray_u8(image)
         h, w = g.shape
         gray = to_gray_float(image)
-        best: tuple[int, float] | None = None
-        ids = np.zeros(0, np.int32)
-        pts = np.zeros((0, 2), np.float32)
-        n_markers = 0
+        found: list[Candidate] = []
+        seen = {m: 0 for m in run}
         total = len(self.cv_board.getIds())
-        for detector, up in self._detectors:
-            if n_markers == total:
-                break  # every marker decoded: upsampling finds no more
+        for method, detector, up in self._detectors:
+            if method not in run or seen[method] == total:
+                continue  # every marker decoded: upsampling finds no more
             i, p, m = self._corners(g, gray, detector, up)
-            n_markers = max(n_markers, m)
-            if len(i) == 0:
-                continue
-            res = homography_residual(self.object_points()[i, :2], p)
-            key = (-len(i), res if math.isfinite(res) else math.inf)
-            if best is None or key < best:
-                best, ids, pts = key, i, p
+            seen[method] = max(seen[method], m)
+            if len(i):
+                found.append(make_candidate(method, self.object_points()[i, :2], p, i))
+        best = best_candidate(found)
         if best is None:
             return Detection.failed(
-                f'board not found: {n_markers} markers and no ChArUco corners', (w, h)
-            )
+                f'board not found: {max(seen.values())} markers and no ChArUco corners',
+                (w, h))
+        ids, pts = best.ids, best.points
         if len(ids) < self.min_corners:
             return Detection.failed(
                 f'partial: {len(ids)} ChArUco corners, expected at least {self.min_corners}',
                 (w, h))
         if self.cv_board.checkCharucoCornersCollinear(ids.reshape(-1, 1)):
             return Detection.failed('partial: the ChArUco corners found are collinear', (w, h))
-        return Detection(True, pts, self.object_points()[ids], ids, '', (w, h))
+        return Detection(True, pts, self.object_points()[ids], ids, '', (w, h), best.method)

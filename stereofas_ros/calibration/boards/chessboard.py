@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -11,6 +12,12 @@ import numpy as np
 
 from stereofas_ros.calibration.boards.antialias import Footprint, checker_coverage
 from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_float, to_gray_u8
+from stereofas_ros.calibration.boards.candidates import (
+    Candidate,
+    best_candidate,
+    check_methods,
+    make_candidate,
+)
 from stereofas_ros.calibration.boards.ordering import (
     canonical_order,
     grid_symmetries,
@@ -18,6 +25,9 @@ from stereofas_ros.calibration.boards.ordering import (
 )
 from stereofas_ros.calibration.boards.saddle import refine_saddle
 from stereofas_ros.errors import CalibrationError
+
+CHESSBOARD_METHODS = ('sb', 'classic')
+"""The chessboard detectors (see :meth:`ChessboardBoard.detect`)."""
 
 
 @dataclass(frozen=True)
@@ -38,6 +48,11 @@ class ChessboardBoard:
             )
         if not (self.square_m > 0 and math.isfinite(self.square_m)):
             raise CalibrationError(f'expected a positive square size, got {self.square_m}')
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The names of the detectors :meth:`detect` chooses among."""
+        return CHESSBOARD_METHODS
 
     @property
     def kind(self) -> BoardKind:
@@ -80,44 +95,67 @@ class ChessboardBoard:
     def _symmetries(self) -> list[np.ndarray]:
         return grid_symmetries(self.object_points()[:, :2].astype(np.float64))
 
-    def detect(self, image: np.ndarray) -> Detection:
-        """OpenCV's classic detector, or ``findChessboardCornersSB`` if that fails, then every
-        corner refined to the saddle point of the blurred image (:func:`refine_saddle`).
-        image: grey / RGB uint8, uint16 or float."""
+    def _classic(self, g: np.ndarray, fast_check: bool) -> np.ndarray | None:
+        """OpenCV's classic detector and ``cornerSubPix``: (N, 2) float32 or None. With
+        ``fast_check`` it rejects an image without a board in ~5 ms instead of ~300."""
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        if fast_check:
+            flags |= cv2.CALIB_CB_FAST_CHECK
+        ok, c = cv2.findChessboardCorners(g, self.pattern_size, flags=flags)
+        if not ok or c is None or len(c) != self.cols * self.rows:
+            return None
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+        c = cv2.cornerSubPix(g, c.astype(np.float32), (5, 5), (-1, -1), crit)
+        return c.reshape(-1, 2)
+
+    def _sb(self, g: np.ndarray) -> np.ndarray | None:
+        """OpenCV's sector-based detector (``findChessboardCornersSB``, ~50 ms, copes with
+        blur and noise): (N, 2) float32 or None."""
+        try:
+            ok, c = cv2.findChessboardCornersSB(g, self.pattern_size,
+                                                flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        except cv2.error:
+            return None
+        if not ok or c is None or len(c) != self.cols * self.rows:
+            return None
+        return c.reshape(-1, 2).astype(np.float32)
+
+    def detect(self, image: np.ndarray, methods: Sequence[str] | None = None) -> Detection:
+        """OpenCV's detectors (``methods``, default all of :data:`CHESSBOARD_METHODS`):
+        ``sb`` (``findChessboardCornersSB``) and ``classic`` (``findChessboardCorners`` +
+        ``cornerSubPix``; its slow full search only when nothing else found the board). Of
+        the corners found (labelled canonically) the set that fits a homography best is
+        kept, and every corner refined to the saddle point of the blurred image
+        (:func:`refine_saddle`). image: grey / RGB uint8, uint16 or float."""
+        run = check_methods(methods, CHESSBOARD_METHODS)
         g = to_gray_u8(image)
         h, w = g.shape
         obj = self.object_points()
         n = self.cols * self.rows
-        found = None
-        # the classic detector is ~1-5 ms (its fast check rejects an image without a board in
-        # ~5 ms instead of ~300); the sector-based one (SB, ~50 ms) copes with harder images
-        flags = (cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
-                 | cv2.CALIB_CB_FAST_CHECK)
-        ok, c = cv2.findChessboardCorners(g, self.pattern_size, flags=flags)
-        if ok and c is not None and len(c) == n:
-            crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
-            found = cv2.cornerSubPix(g, c.astype(np.float32), (5, 5), (-1, -1), crit)
-            found = found.reshape(-1, 2)
-        else:
-            flags = cv2.CALIB_CB_NORMALIZE_IMAGE
-            try:
-                ok, c = cv2.findChessboardCornersSB(g, self.pattern_size, flags=flags)
-            except cv2.error:
-                ok, c = False, None
-            if ok and c is not None and len(c) == n:
-                found = c.reshape(-1, 2)
-        if found is None:
+        found: list[Candidate] = []
+
+        def add(method: str, corners: np.ndarray | None) -> None:
+            pts = None if corners is None else canonical_order(obj[:, :2], corners,
+                                                               self._symmetries)
+            if pts is not None:
+                found.append(make_candidate(method, obj[:, :2], pts))
+
+        if 'sb' in run:
+            add('sb', self._sb(g))
+        if 'classic' in run:
+            add('classic', self._classic(g, fast_check=True))
+            if not found:
+                add('classic', self._classic(g, fast_check=False))
+        best = best_candidate(found)
+        if best is None:
             return Detection.failed(
                 f'board not found: no {self.cols}x{self.rows} chessboard in the image', (w, h)
             )
-        pts = canonical_order(obj[:, :2], found.astype(np.float32), self._symmetries)
-        if pts is None:
-            return Detection.failed(
-                'board not found: the corners found fit no unmirrored view of the board', (w, h))
+        pts = best.points
         sq = neighbour_spacing_px(pts)
         refined, conv = refine_saddle(to_gray_float(image), pts,
                                       radius=int(np.clip(0.12 * sq, 2, 4)),
                                       sigma=float(np.clip(0.05 * sq, 1.0, 2.0)))
         pts = np.where(conv[:, None], refined, pts)
         return Detection(True, pts.astype(np.float32), obj, np.arange(n, dtype=np.int32), '',
-                         (w, h))
+                         (w, h), best.method)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -11,6 +12,12 @@ import numpy as np
 
 from stereofas_ros.calibration.boards.antialias import POINT_SAMPLE_WIDTH, Footprint, ramp_coverage
 from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_float
+from stereofas_ros.calibration.boards.candidates import (
+    Candidate,
+    best_candidate,
+    check_methods,
+    make_candidate,
+)
 from stereofas_ros.calibration.boards.circles import (
     circle_candidates,
     correct_eccentricity,
@@ -22,11 +29,13 @@ from stereofas_ros.calibration.boards.lattice import grid_lattice, lattice_grids
 from stereofas_ros.calibration.boards.ordering import (
     canonical_order,
     grid_symmetries,
-    homography_residual,
     neighbour_spacing_px,
     row_pair_swap,
 )
 from stereofas_ros.errors import CalibrationError
+
+CIRCLE_METHODS = ('blobs', 'opencv')
+"""The circle-grid detectors (see :meth:`CircleGridBoard.detect`)."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +78,11 @@ class CircleGridBoard:
             raise CalibrationError(
                 f'expected 0 < inner radius < radius {self.radius:g}, got {self.inner_radius:g}'
             )
+
+    @property
+    def methods(self) -> tuple[str, ...]:
+        """The names of the detectors :meth:`detect` chooses among."""
+        return CIRCLE_METHODS
 
     @property
     def kind(self) -> BoardKind:
@@ -184,79 +198,97 @@ class CircleGridBoard:
     def _lattice(self) -> np.ndarray:
         return grid_lattice(self.object_points()[:, :2], self.spacing_m, self.asymmetric)
 
-    def detect(self, image: np.ndarray) -> Detection:
-        """Find the grid, dark circles on light paper or light on dark (tried in that order).
+    def detect(self, image: np.ndarray, methods: Sequence[str] | None = None) -> Detection:
+        """Find the grid, dark circles on light paper or light on dark.
 
-        image: (H, W) or (H, W, 3) uint8, (H, W) uint16 or float in [0, 1]. Centres are the
-        ink-area centroids of the blobs (rings: of the annulus), made robust to the
-        uneven lighting of IR images by a local normalisation, then corrected for the
-        perspective bias of a tilted circle's centroid (``correct_bias``).
+        image: (H, W) or (H, W, 3) uint8, (H, W) uint16 or float in [0, 1]. methods: the
+        detectors to run (default all, :data:`CIRCLE_METHODS`):
 
-        The blobs of each polarity and normalisation window (until one gives the grid) go
-        to OpenCV's grid finders and, if none fits, to the lattice finder; OpenCV's plain
-        ``findCirclesGrid`` on the image (its blob detector, both polarities) is the
-        fallback when none finds the grid. Of the grids found (labelled canonically), the
-        one whose centres fit a homography best is kept.
+        - ``blobs``: our sub-pixel blob centres (the ink-area centroids, rings: of the
+          annulus, made robust to the uneven lighting of IR images by a local
+          normalisation), of each polarity and normalisation window until one gives the
+          grid, to OpenCV's grid finders on those centres and, if none fits, to the
+          lattice finder;
+        - ``opencv``: OpenCV's ``findCirclesGrid`` on its own blob detectors (one tuned to
+          the image size and OpenCV's default one), both polarities, with and without the
+          clustering flag (after ``blobs`` found the board: of that polarity only); its
+          centres snapped to our sub-pixel centroids where they agree.
+
+        Every grid found is labelled canonically; of them the one whose centres fit a
+        homography best is kept (a ring board seen through its holes only if nothing else
+        is found), then corrected for the perspective bias of a tilted circle's centroid
+        (``correct_bias``).
         """
+        run = check_methods(methods, CIRCLE_METHODS)
         g = to_gray_float(image)
         h, w = g.shape
         size = (w, h)
         n = self.cols * self.rows
-        min_area = 6.0
-        max_area = 0.5 * h * w / n
         base = min(h, w)
         wins = sorted({max(15, (base // 12) | 1), max(21, (base // 6) | 1)})
         obj = self.object_points()
         obj_xy = obj[:, :2]
         alts = [row_pair_swap(self.cols, self.rows)] if self.asymmetric else []
-        # (residual px, seen through a ring board's holes (the wrong polarity), points)
-        found: list[tuple[float, bool, np.ndarray]] = []
+        found: list[Candidate] = []
         blobs: dict[bool, np.ndarray] = {}
+        ink_found = True  # the polarity of the board found without a penalty
 
-        def add(grid: np.ndarray, dark_ink: bool) -> None:
+        def centres_of(dark_ink: bool, win: int) -> np.ndarray:
+            c = circle_candidates(g if dark_ink else 1.0 - g, win, 6.0, 0.5 * h * w / n)
+            blobs.setdefault(dark_ink, c)
+            return c
+
+        def add(method: str, grid: np.ndarray, dark_ink: bool) -> None:
             pts = canonical_order(obj_xy, grid, self._symmetries, alts)
-            if pts is None:
-                return
-            holes = self.ring and self._ink_is_dark(g, pts) != dark_ink
-            found.append((homography_residual(obj_xy, pts), holes, pts))
+            if pts is not None:
+                nonlocal ink_found
+                holes = self.ring and self._ink_is_dark(g, pts) != dark_ink
+                found.append(make_candidate(method, obj_xy, pts, penalty=holes))
+                ink_found = dark_ink if not holes else ink_found
 
-        for dark_ink in (True, False):
-            polarity = g if dark_ink else 1.0 - g
-            for win in wins:
-                centres = circle_candidates(polarity, win, min_area, max_area)
-                blobs.setdefault(dark_ink, centres)
-                grids = find_circle_grids(centres, self.pattern_size, self.asymmetric)
-                before = len(found)
-                for grid in grids:
-                    add(grid, dark_ink)
-                if len(found) == before:
-                    # the same centres give the same points: the lattice finder only when
-                    # OpenCV's finders give no grid that fits the board
-                    for grid in lattice_grids(centres, self._lattice):
-                        add(grid, dark_ink)
-                if any(not holes for _, holes, _ in found):
-                    break  # a wider window's centres are no better (and cost ~30 ms)
-            if any(not holes for _, holes, _ in found):
-                break  # the ink is of this polarity
-        if not any(not holes for _, holes, _ in found):
-            g8 = np.round(g * 255.0).astype(np.uint8)
+        def have_board() -> bool:
+            return any(not c.penalty for c in found)
+
+        if 'blobs' in run:
             for dark_ink in (True, False):
+                for win in wins:
+                    centres = centres_of(dark_ink, win)
+                    before = len(found)
+                    for grid in find_circle_grids(centres, self.pattern_size, self.asymmetric):
+                        add('blobs', grid, dark_ink)
+                    if len(found) == before:
+                        # the same centres give the same points: the lattice finder only
+                        # when OpenCV's finders give no grid that fits the board
+                        for grid in lattice_grids(centres, self._lattice):
+                            add('blobs', grid, dark_ink)
+                    if have_board():
+                        break  # a wider window's centres are no better (and cost ~30 ms)
+                if have_board():
+                    break  # the ink is of this polarity
+        if 'opencv' in run:
+            g8 = np.round(g * 255.0).astype(np.uint8)
+            # once our blobs found the board, only its polarity (the other finds no board or
+            # a ring board's holes, which never win)
+            polarities = [ink for ink in (True, False) if not have_board() or ink == ink_found]
+            for dark_ink in polarities:
                 for grid in opencv_circle_grids(g8, self.pattern_size, self.asymmetric,
                                                 dark_ink):
                     # OpenCV's blob centres snapped to the sub-pixel centroids
-                    tol = 0.25 * neighbour_spacing_px(grid)
-                    add(snap_to(grid, blobs.get(dark_ink, np.zeros((0, 2))), tol), dark_ink)
-        if not found:
+                    ours = blobs[dark_ink] if dark_ink in blobs else centres_of(dark_ink, wins[0])
+                    add('opencv', snap_to(grid, ours, 0.25 * neighbour_spacing_px(grid)),
+                        dark_ink)
+        best = best_candidate(found)
+        if best is None:
             return Detection.failed(
                 f'board not found: no {self.cols}x{self.rows}'
                 f' {"asymmetric " if self.asymmetric else ""}'
                 f'{"ring" if self.ring else "circle"} grid in the image', size)
-        _, holes, pts = min(found, key=lambda f: (f[1], f[0]))
+        pts = best.points
         if self.correct_bias:
-            if holes:  # the holes are discs of the inner radius
+            if best.penalty:  # the holes are discs of the inner radius
                 pts = correct_eccentricity(obj_xy, pts, self.inner_radius)
             else:
                 pts = correct_eccentricity(obj_xy, pts, self.radius,
                                            self.inner_radius if self.ring else None)
         return Detection(True, pts.astype(np.float32), obj, np.arange(n, dtype=np.int32), '',
-                         size)
+                         size, best.method)

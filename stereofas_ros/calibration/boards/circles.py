@@ -149,10 +149,12 @@ def find_circle_grids(centres: np.ndarray, size: tuple[int, int], asymmetric: bo
     return out
 
 
-def blob_detector(image_shape: tuple[int, int], n: int, dark: bool) -> cv2.SimpleBlobDetector:
-    """OpenCV's blob detector tuned to the image size and the number of circles ``n``:
-    blobs from 6 px to half the image's area over n, foreshortened to 1:10, of one
-    polarity (``dark``: dark blobs on light paper)."""
+def blob_detectors(image_shape: tuple[int, int], n: int, dark: bool
+                   ) -> list[cv2.SimpleBlobDetector]:
+    """OpenCV's blob detectors for ``n`` circles of one polarity (``dark``: dark blobs on
+    light paper): one tuned to the image size (blobs from 6 px to half the image's area
+    over n, foreshortened to 1:10, any circularity, thresholds 10-245) and OpenCV's default
+    one (what a plain ``findCirclesGrid`` uses)."""
     h, w = image_shape
     p = cv2.SimpleBlobDetector_Params()
     p.filterByColor = True
@@ -169,25 +171,25 @@ def blob_detector(image_shape: tuple[int, int], n: int, dark: bool) -> cv2.Simpl
     p.minThreshold = 10
     p.maxThreshold = 245
     p.thresholdStep = 10
-    return cv2.SimpleBlobDetector_create(p)
+    default = cv2.SimpleBlobDetector_Params()
+    default.blobColor = p.blobColor
+    return [cv2.SimpleBlobDetector_create(p), cv2.SimpleBlobDetector_create(default)]
 
 
 def opencv_circle_grids(gray_u8: np.ndarray, size: tuple[int, int], asymmetric: bool,
                         dark: bool) -> list[np.ndarray]:
-    """OpenCV's plain ``findCirclesGrid`` on an image (its own blob centres), with
-    :func:`blob_detector` of one polarity, default and clustering finders. Returns the
-    (cols * rows, 2) float32 grids found, OpenCV's labelling (not checked)."""
+    """OpenCV's ``findCirclesGrid`` on OpenCV's own blob centres: each of
+    :func:`blob_detectors` of one polarity, then the default and clustering finders (and
+    the turned-round size, see :func:`find_circle_grids`). Returns the (cols * rows, 2)
+    float32 grids found, OpenCV's labelling (not checked)."""
     n = size[0] * size[1]
-    grid = cv2.CALIB_CB_ASYMMETRIC_GRID if asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
-    det = blob_detector(gray_u8.shape[:2], n, dark)
     out = []
-    for flags in (grid, grid | cv2.CALIB_CB_CLUSTERING):
-        try:
-            ok, found = cv2.findCirclesGrid(gray_u8, size, flags, det)
-        except cv2.error:
+    for det in blob_detectors(gray_u8.shape[:2], n, dark):
+        keypoints = det.detect(gray_u8)
+        if len(keypoints) < n:
             continue
-        if ok and found is not None and len(found) == n:
-            out.append(found.reshape(-1, 2).astype(np.float32))
+        centres = np.array([k.pt for k in keypoints], np.float32)
+        out.extend(find_circle_grids(centres, size, asymmetric))
     return out
 
 

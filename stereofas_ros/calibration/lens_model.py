@@ -136,12 +136,15 @@ def held_out_error(obj: Sequence[np.ndarray], img: Sequence[np.ndarray],
     sq, count = 0.0, 0
     for v in folds.tolist():
         rest = [k for k in range(len(obj)) if k != v]
-        try:
-            out = calibrate([obj[k] for k in rest], [img[k] for k in rest], size, flags,
-                            K.copy(), D.copy(), _FOLD_CRITERIA)
-        except CalibrationError:
+        try:  # the plain call: no standard deviations, half the cost
+            _, Kv, Dv, _, _ = cv2.calibrateCamera([obj[k] for k in rest],
+                                                  [img[k] for k in rest], size, K.copy(),
+                                                  D.copy(), flags=flags,
+                                                  criteria=_FOLD_CRITERIA)
+        except cv2.error:
             return math.inf
-        Kv, Dv = out[1], out[2]
+        if not (np.all(np.isfinite(Kv)) and np.all(np.isfinite(Dv))):
+            return math.inf
         o = np.asarray(obj[v], np.float64).reshape(-1, 3)
         p = np.asarray(img[v], np.float64).reshape(-1, 2)
         ok, rv, tv = cv2.solvePnP(o, p, Kv, Dv)

@@ -60,6 +60,12 @@ renderer) and ``poses`` (pose sequences).
 
 from stereofas_ros.calibration.boards.antialias import Footprint
 from stereofas_ros.calibration.boards.base import BoardKind, Detection, to_gray_float, to_gray_u8
+from stereofas_ros.calibration.boards.candidates import (
+    Candidate,
+    best_candidate,
+    check_methods,
+    make_candidate,
+)
 from stereofas_ros.calibration.boards.charuco import CharucoBoard
 from stereofas_ros.calibration.boards.chessboard import ChessboardBoard
 from stereofas_ros.calibration.boards.circle_grid import CircleGridBoard
@@ -73,17 +79,21 @@ from stereofas_ros.calibration.boards.saddle import refine_saddle
 __all__ = [
     'Board',
     'BoardKind',
+    'Candidate',
     'CharucoBoard',
     'ChessboardBoard',
     'CircleGridBoard',
     'Detection',
     'Footprint',
+    'best_candidate',
     'board_coordinates',
     'board_pose_sequence',
     'canonical_order',
+    'check_methods',
     'correct_eccentricity',
     'jacobian_at',
     'make_board',
+    'make_candidate',
     'project_board',
     'refine_saddle',
     'render_board',

@@ -179,15 +179,18 @@ def blob_detectors(image_shape: tuple[int, int], n: int, dark: bool
 def opencv_circle_grids(gray_u8: np.ndarray, size: tuple[int, int], asymmetric: bool,
                         dark: bool) -> list[np.ndarray]:
     """OpenCV's ``findCirclesGrid`` on OpenCV's own blob centres: each of
-    :func:`blob_detectors` of one polarity, then the default and clustering finders (and
-    the turned-round size, see :func:`find_circle_grids`). Returns the (cols * rows, 2)
-    float32 grids found, OpenCV's labelling (not checked)."""
+    :func:`blob_detectors` of one polarity (its 200 or 5 n largest blobs), then the default
+    and clustering finders (and the turned-round size, see :func:`find_circle_grids`).
+    Returns the (cols * rows, 2) float32 grids found, OpenCV's labelling (not checked)."""
     n = size[0] * size[1]
     out = []
     for det in blob_detectors(gray_u8.shape[:2], n, dark):
         keypoints = det.detect(gray_u8)
         if len(keypoints) < n:
             continue
+        # a noisy image gives thousands of specks, on which the clustering finder takes
+        # minutes: the largest blobs only
+        keypoints = sorted(keypoints, key=lambda k: -k.size)[:max(200, 5 * n)]
         centres = np.array([k.pt for k in keypoints], np.float32)
         out.extend(find_circle_grids(centres, size, asymmetric))
     return out

@@ -21,8 +21,9 @@ board about half the image wide) and degrades them (test/board_helpers.py):
 A view counts as found when the detector says ok and every point it returns is within 1 px
 of the ground truth (ChArUco: at least 8 corners, by id; OpenCV's plain grids: each point
 within 1 px of a distinct ground-truth point, its labelling differs). OpenCV's plain
-detectors: ``findCirclesGrid`` with its default blob detector (passed explicitly), ``findChessboardCorners``
-with default flags, ``cv2.aruco.CharucoDetector`` with default parameters.
+detectors: ``findCirclesGrid`` with its default blob detector (passed explicitly),
+``findChessboardCorners`` with default flags, ``cv2.aruco.CharucoDetector`` with default
+parameters.
 """
 
 from __future__ import annotations

@@ -89,7 +89,7 @@ def opencv(kind: str, board, image: np.ndarray, gt: np.ndarray) -> bool:
         ok, pts = cv2.findChessboardCorners(g, board.pattern_size)
     else:
         flags = cv2.CALIB_CB_ASYMMETRIC_GRID if board.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
-        ok, pts = cv2.findCirclesGrid(g, board.pattern_size, flags)
+        ok, pts = cv2.findCirclesGrid(g, board.pattern_size, flags=flags)  # 3rd: centers
     if not ok or pts is None:
         return False
     d = np.linalg.norm(pts.reshape(-1, 1, 2) - gt[None, :, :], axis=2)

@@ -21,7 +21,7 @@ board about half the image wide) and degrades them (test/board_helpers.py):
 A view counts as found when the detector says ok and every point it returns is within 1 px
 of the ground truth (ChArUco: at least 8 corners, by id; OpenCV's plain grids: each point
 within 1 px of a distinct ground-truth point, its labelling differs). OpenCV's plain
-detectors: ``findCirclesGrid`` with its default blob detector (passed explicitly),
+detectors: ``findCirclesGrid`` with its default blob detector,
 ``findChessboardCorners`` with default flags, ``cv2.aruco.CharucoDetector`` with default
 parameters.
 """
@@ -121,10 +121,8 @@ def opencv_plain(board, image: np.ndarray, gt: np.ndarray) -> bool:
         ok, pts = cv2.findChessboardCorners(g, board.pattern_size)
     else:
         flags = cv2.CALIB_CB_ASYMMETRIC_GRID if board.asymmetric else cv2.CALIB_CB_SYMMETRIC_GRID
-        # the default detector passed explicitly: opencv-python 5.1's binding without it
-        # finds no asymmetric grid at all
-        ok, pts = cv2.findCirclesGrid(g, board.pattern_size, flags,
-                                      cv2.SimpleBlobDetector_create())
+        # flags by keyword: the third positional argument is ``centers``
+        ok, pts = cv2.findCirclesGrid(g, board.pattern_size, flags=flags)
     if not ok or pts is None:
         return False
     d = np.linalg.norm(pts.reshape(-1, 1, 2) - gt[None, :, :], axis=2)

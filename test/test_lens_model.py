@@ -63,7 +63,7 @@ def four_views():
 def test_few_views_leave_out_what_they_cannot_determine(four_views):
     cam, dets = four_views
     m = calibrate_mono(dets, name='cam')
-    assert m.model is not None and not m.model.forced
+    assert not m.model.forced
     assert 'k3' not in m.model.model.terms and m.camera.distortion.coeffs[4] == 0.0
     assert m.model.model is LensModel.K1K2  # 4 views: no tangential terms either
     assert set(m.model.unobservable) == {'p1, p2', 'k3'}
@@ -77,7 +77,7 @@ def test_few_views_leave_out_what_they_cannot_determine(four_views):
 def test_forced_full_model_on_few_views_warns(four_views):
     _, dets = four_views
     m = calibrate_mono(dets, name='cam', model='full')
-    assert m.model is not None and m.model.forced and m.model.model is LensModel.FULL
+    assert m.model.forced and m.model.model is LensModel.FULL
     assert m.camera.distortion.coeffs[4] != 0.0
     assert set(m.std) == {'fx', 'fy', 'cx', 'cy', 'k1', 'k2', 'p1', 'p2', 'k3'}
     k3, s = m.camera.distortion.coeffs[4], m.std['k3']
@@ -93,7 +93,7 @@ def test_forced_full_model_on_few_views_warns(four_views):
 def test_a_plain_radial_lens_keeps_k1k2():
     cam = camera((-0.2, 0.06, 0.0, 0.0, 0.0))
     m = calibrate_mono(projected(CHESS, cam, 12), name='cam')
-    assert m.model is not None and m.model.model is LensModel.K1K2, m.model.reason
+    assert m.model.model is LensModel.K1K2, m.model.reason
     assert set(m.model.held_out_px) == {'k1k2', 'k1k2p', 'full'}
     assert abs(m.camera.intrinsics.fx / cam.intrinsics.fx - 1) < 0.002
 
@@ -101,7 +101,7 @@ def test_a_plain_radial_lens_keeps_k1k2():
 def test_a_lens_with_tangential_and_k3_terms_gets_them():
     cam = camera((-0.3, 0.12, 0.0015, -0.001, -0.03))
     m = calibrate_mono(projected(CHESS, cam, 12), name='cam')
-    assert m.model is not None and m.model.model is LensModel.FULL, m.model.reason
+    assert m.model.model is LensModel.FULL, m.model.reason
     held = m.model.held_out_px
     assert held['full'] < 0.98 * held['k1k2p'] < 0.98 * 0.98 * held['k1k2']
     k = m.camera.distortion.coeffs
@@ -114,7 +114,7 @@ def test_a_lens_with_tangential_and_k3_terms_gets_them():
 def test_forced_models(model, n):
     cam = camera((-0.3, 0.12, 0.0015, -0.001, -0.03))
     m = calibrate_mono(projected(CHESS, cam, 8), name='cam', model=model)
-    assert m.model is not None and m.model.forced and m.model.model.value == model
+    assert m.model.forced and m.model.model.value == model
     coeffs = m.camera.distortion.coeffs
     assert len(coeffs) == n
     free = set(LensModel(model).terms)

@@ -52,8 +52,7 @@ def summary_dict(results: CalibrationResults) -> dict[str, Any]:
         out[name] = {'rms': round(m.rms, 6), 'views': m.views, 'rejected': len(m.rejected),
                      'coverage': round(m.coverage, 4), 'width': m.camera.width,
                      'height': m.camera.height, 'passed_gates': m.passed_gates}
-        if m.model is not None:
-            out[name]['model'] = m.model.as_dict()
+        out[name]['model'] = m.model.as_dict()
         out[name]['std'] = {k: float(f'{v:.4g}') for k, v in m.std.items()}
         out[name]['uncertainty_warning_fraction'] = UNCERTAIN_FRACTION
         out[name]['warnings'] = list(m.warnings)

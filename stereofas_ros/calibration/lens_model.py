@@ -181,6 +181,14 @@ def unobservable_terms(views: int, reach: float) -> dict[str, str]:
     return out
 
 
+def determinable_models(unobservable: Mapping[str, str]) -> list[LensModel]:
+    """The models of :data:`AUTO_CHAIN` whose terms are not among the ``unobservable`` ones
+    (see :func:`unobservable_terms`), simplest first."""
+    return [m for m in AUTO_CHAIN
+            if not (m is LensModel.K1K2P and 'p1, p2' in unobservable)
+            and not (m is LensModel.FULL and 'k3' in unobservable)]
+
+
 def choose_model(obj: Sequence[np.ndarray], img: Sequence[np.ndarray],
                  size: tuple[int, int], forced: LensModel | None = None, extra_flags: int = 0,
                  known: Mapping[LensModel, Any] | None = None) -> tuple[ModelChoice, Any]:
@@ -205,9 +213,7 @@ def choose_model(obj: Sequence[np.ndarray], img: Sequence[np.ndarray],
         return ModelChoice(forced, True, f'{forced.value} forced (--model / model)',
                            held), out
     unobs = unobservable_terms(len(obj), radial_reach(img, size))
-    chain = [m for m in AUTO_CHAIN
-             if not (m is LensModel.K1K2P and 'p1, p2' in unobs)
-             and not (m is LensModel.FULL and 'k3' in unobs)]
+    chain = determinable_models(unobs)
     current = chain[0]
     fit(current)
     steps = [f'{current.value}: held-out {held[current.value]:.4f} px']

@@ -37,17 +37,6 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.45,
     cv2.putText(img, text, org, _FONT, scale, color, thick, cv2.LINE_AA)
 
 
-def _model_line(m: MonoResult) -> str:
-    """The distortion model, its held-out error and the parameters' standard deviations."""
-    head = 'model ?'
-    if m.model is not None:
-        held = m.model.held_out_px.get(m.model.model.value, float('nan'))
-        how = 'forced' if m.model.forced else 'chosen'
-        head = f'model {m.model.model.value} ({how}, held-out {held:.3f} px)'
-    std = ' '.join(f'{k} {v:.2g}' for k, v in m.std.items())
-    return f'{head}; std {std}'
-
-
 def _bar_panel(m: MonoResult, max_rms: float) -> np.ndarray:
     img = np.full((PANEL_H, PANEL_W, 3), 255, np.uint8)
     status = 'gates passed' if m.passed_gates else 'GATES FAILED'
@@ -55,12 +44,15 @@ def _bar_panel(m: MonoResult, max_rms: float) -> np.ndarray:
           _INK if m.passed_gates else _REJECTED, 1)
     _text(img, f'RMS {m.rms:.3f} px, {m.views} views kept, {len(m.rejected)} rejected,'
           f' {len(m.not_found)} without board', (10, 40))
-    _text(img, _model_line(m), (10, 56), 0.38)
+    held = m.model.held_out_px.get(m.model.model.value, float('nan'))
+    how = 'forced' if m.model.forced else 'chosen by the held-out error'
+    line = f'distortion model {m.model.model.value} ({how}, held-out {held:.3f} px)'
     if m.warnings:
         names = ', '.join(w.split(' ', 1)[0] for w in m.warnings)
-        _text(img, f'uncertain (std > {UNCERTAIN_FRACTION:.0%} of value): {names}', (10, 70),
-              0.38, _REJECTED)
-    x0, y0, x1, y1 = 50, 78, PANEL_W - 15, PANEL_H - 40
+        line += f'; std > {UNCERTAIN_FRACTION:.0%} of value: {names}'
+    _text(img, line, (10, 56), 0.36, _REJECTED if m.warnings else _INK)
+    _text(img, 'std ' + ' '.join(f'{k} {v:.2g}' for k, v in m.std.items()), (10, 70), 0.34)
+    x0, y0, x1, y1 = 50, 80, PANEL_W - 15, PANEL_H - 40
     errs = np.array(m.per_view_errors, np.float64)
     kept_errs = errs[list(m.kept)] if m.kept else np.zeros(0)
     # scaled to the kept views; a rejected view's taller bar is clipped and labelled

@@ -46,11 +46,11 @@ class MonoResult:
     normal_spread_deg: float
     passed_gates: bool
     reasons: tuple[str, ...]
-    model: ModelChoice | None = None
-    std: Mapping[str, float] = field(default_factory=dict)
-    warnings: tuple[str, ...] = ()
-    skipped: Mapping[str, str] = field(default_factory=dict)
-    labels: tuple[str, ...] = ()
+    model: ModelChoice
+    std: Mapping[str, float]
+    warnings: tuple[str, ...]
+    skipped: Mapping[str, str]
+    labels: tuple[str, ...]
 
     @property
     def name(self) -> str:

@@ -30,12 +30,12 @@ import numpy as np
 
 from stereofas_ros.calibration.boards import Detection
 from stereofas_ros.calibration.lens_model import (
-    AUTO_CHAIN,
     CRITERIA,
     STD_NAMES,
     LensModel,
     calibrate,
     choose_model,
+    determinable_models,
     joint_flags,
     parameter_std,
     parse_model,
@@ -161,9 +161,7 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
     # outliers against the richest model the views determine (a too simple one leaves
     # systematic errors at the image border that would reject the border views)
     unobs = unobservable_terms(len(found), radial_reach([img[i] for i in found], size))
-    richest = [m for m in AUTO_CHAIN if not (m is LensModel.K1K2P and 'p1, p2' in unobs)
-               and not (m is LensModel.FULL and 'k3' in unobs)][-1]
-    reject_model = forced or richest
+    reject_model = forced or determinable_models(unobs)[-1]
     reject_flags = reject_model.flags | flags
     kept = list(found)
     rejected: list[int] = []
@@ -203,8 +201,8 @@ def calibrate_mono(detections: Sequence[Detection], image_size: tuple[int, int] 
     # the calibrated poses' tilts: fronto-parallel data gives fronto-parallel poses (and a
     # confidently wrong focal length); the homography's tilt is inflated by the distortion
     max_tilt = max(math.degrees(math.acos(min(1.0, abs(p.R[2, 2])))) for p in poses.values())
-    std = np.asarray(std_in, np.float64).ravel()
-    std4 = ((float(std[0]), float(std[1]), float(std[2]), float(std[3])) if std.size >= 4
+    sd = np.asarray(std_in, np.float64).ravel()
+    std4 = ((float(sd[0]), float(sd[1]), float(sd[2]), float(sd[3])) if sd.size >= 4
             else (float('nan'),) * 4)
     rel = max(std4[0] / camera.intrinsics.fx, std4[1] / camera.intrinsics.fy)
     std = parameter_std(choice.model, std_in, flags)
@@ -298,8 +296,8 @@ def calibrate_stereo(first: MonoResult | CameraModel, second: MonoResult | Camer
         rejected.append(idx.pop(worst))
     rms, R, T = out[0], out[5], out[6]
     if refine:
-        models = [m.model.model if isinstance(m, MonoResult) and m.model is not None
-                  else LensModel.FULL for m in (first, second)]
+        models = [m.model.model if isinstance(m, MonoResult) else LensModel.FULL
+                  for m in (first, second)]
         out = run(idx, cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS
                   | joint_flags(*models), out[1], out[2], out[3], out[4], R, T)
         rms, R, T = out[0], out[5], out[6]

@@ -151,8 +151,7 @@ def print_results(results: CalibrationResults, files: dict[str, list[Path]]) -> 
         print(f'{name}: RMS {m.rms:.4f} px over {m.views} views, coverage {m.coverage:.0%},'
               f' fx {i.fx:.3f} fy {i.fy:.3f} cx {i.cx:.3f} cy {i.cy:.3f},'
               f' D {[round(x, 6) for x in c.distortion.coeffs]}')
-        if m.model is not None:
-            print(f'  model {m.model.reason}')
+        print(f'  model {m.model.reason}')
         print('  std ' + ', '.join(f'{k} {v:.3g}' for k, v in m.std.items()))
         for w in m.warnings:
             print(f'  warning: {w}')

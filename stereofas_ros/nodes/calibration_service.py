@@ -316,8 +316,7 @@ class CalibrationService(Node):
             ext, stamp=self.get_clock().now().nanoseconds))
         m = results.mono
         resp.success = True
-        views = {s: f'{m[s].views} views, model {m[s].model.model.value if m[s].model else "?"}'
-                 for s in STREAMS}
+        views = {s: f'{m[s].views} views, model {m[s].model.model.value}' for s in STREAMS}
         resp.message = (f'ir rms {m["ir"].rms:.3f} px ({views["ir"]}), rgb rms'
                         f' {m["rgb"].rms:.3f} px ({views["rgb"]}), stereo rms'
                         f' {stereo.rms:.3f} px; wrote '

@@ -107,6 +107,29 @@ def test_mixed_sizes_with_boards_are_refused_naming_the_files(views, tmp_path, c
     assert not out.exists()
 
 
+def test_cli_model_override_and_std_devs_in_summary(views, tmp_path, capsys):
+    data = tmp_path / 'photos'
+    write(data, views)
+    out = tmp_path / 'calib'
+    code = cli_main(['calibrate', '--images', str(data / '*.png'), *ARGS, '--out-dir', str(out),
+                     '--names', 'cam', '--min-views', '8', '--model', 'k1k2p'])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err
+    assert 'model k1k2p forced' in printed.out and '  std fx ' in printed.out
+    summary = yaml.safe_load((out / 'summary.yaml').read_text())['cam']
+    assert summary['model']['chosen'] == 'k1k2p' and summary['model']['forced'] is True
+    assert set(summary['model']['held_out_px']) == {'k1k2p'}
+    assert set(summary['std']) == {'fx', 'fy', 'cx', 'cy', 'k1', 'k2', 'p1', 'p2'}
+    assert all(v > 0 for v in summary['std'].values())
+    assert summary['uncertainty_warning_fraction'] == 0.5
+    d = yaml.safe_load((out / 'cam.yaml').read_text())['distortion_coefficients']['data']
+    assert len(d) == 5 and d[4] == 0.0 and d[2] != 0.0
+    with pytest.raises(SystemExit):
+        cli_main(['calibrate', '--images', str(data / '*.png'), *ARGS, '--out-dir', str(out),
+                  '--model', 'fisheye'])
+    assert "invalid choice: 'fisheye'" in capsys.readouterr().err
+
+
 # ----------------------------------------------------------------------------- over ROS
 
 def test_capture_of_another_size_is_refused(ros_context, views, tmp_path):

@@ -17,9 +17,13 @@ import numpy as np
 from stereofas_ros.errors import ImageFormatError
 from stereofas_ros.quality.face_box import FaceBox
 
-DETECT_WIDTH = 320  # px: images are searched at this width (faces >= MIN_FACE_PX here)
-MIN_FACE_PX = 28  # px at DETECT_WIDTH; the cascade's window is 24 px
+# Searched at 256 px wide, scales 1.15 apart, windows moved by 1.5 px (x window / 24): ~90 ms
+# for a 640x480 frame here, 4-6x faster than 320 px and step 1, the same boxes on the
+# astronaut and the synthetic faces (IoU >= 0.6 against their truth at 0.35 to 1.0 m).
+DETECT_WIDTH = 256  # px: images are searched at this width (faces >= MIN_FACE_PX here)
+MIN_FACE_PX = 24  # px at DETECT_WIDTH: the cascade's window (a 60 px face at 640 px wide)
 SCALE_FACTOR = 1.15  # between search scales
+STEP_RATIO = 1.5  # window step, in units of the window's scale
 
 
 @functools.lru_cache(maxsize=1)
@@ -52,7 +56,7 @@ def detect_faces(rgb: np.ndarray) -> list[FaceBox]:
     if side < MIN_FACE_PX:
         return []
     found = _cascade().detect_multi_scale(
-        img=small, scale_factor=SCALE_FACTOR, step_ratio=1, min_size=(MIN_FACE_PX,) * 2,
+        img=small, scale_factor=SCALE_FACTOR, step_ratio=STEP_RATIO, min_size=(MIN_FACE_PX,) * 2,
         max_size=(side, side))
     boxes = [FaceBox(round(d['c'] / scale), round(d['r'] / scale),
                      max(1, round(d['width'] / scale)), max(1, round(d['height'] / scale)))

@@ -19,6 +19,9 @@
   <exec_depend>python3-opencv</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-skimage</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <!-- stereofas dataset also needs dask, distributed and pyarrow (pip: requirements/base.txt). -->
   <!-- rosbags has a pip key only; mcap (runtime) and import-linter (a test) have no rosdep
        key at all: pip install mcap import-linter (README "Install"). -->
   <exec_depend>python3-rosbags-pip</exec_depend>

@@ -36,7 +36,9 @@ setup(
     ],
     # rosbags: bag/mcapchunks.py patches the 0.11 writer's internals (others: plain writer).
     install_requires=['numpy', 'opencv-python-headless', 'PyYAML', 'rosbags>=0.11,<0.12',
-                      'mcap>=1.6,<2', 'scikit-image'],
+                      'mcap>=1.6,<2', 'scikit-image',
+                      # stereofas dataset: Dask campaigns, Parquet manifest, bar, charts
+                      'dask', 'distributed', 'pyarrow', 'tqdm', 'matplotlib'],
     extras_require={
         # What the test suite imports or runs; with 'pytest' here `colcon test` runs pytest
         # (without it colcon falls back to unittest and finds 0 tests). package.xml has the

@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 PKG = REPO / 'stereofas_ros'
 # The pure packages (README "Layout"): no rclpy, no message packages.
 PURE = ('contract', 'errors', 'files', 'camera', 'depth', 'align', 'calibration', 'pipeline',
-        'sources', 'bag', 'session', 'offline', 'quality')
+        'sources', 'bag', 'session', 'offline', 'quality', 'dataset')
 NODE_NAMES = ['camera_driver', 'speckle_depth', 'd2c_aligner', 'calibration_service',
               'session_recorder', 'bag_replay']
 SUBPROCESS_TIMEOUT = 120  # s; a guard against hangs, not a performance assertion

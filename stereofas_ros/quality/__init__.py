@@ -1,5 +1,11 @@
 """Face box and quality figures of an aligned frame (pure: numpy, OpenCV, scikit-image)."""
 
+from stereofas_ros.quality.crops import (
+    CROP_SCALE,
+    CROP_SIZE,
+    crop_box,
+    crop_face,
+)
 from stereofas_ros.quality.detector import (
     DETECT_WIDTH,
     MIN_FACE_PX,
@@ -21,6 +27,8 @@ from stereofas_ros.quality.figures import (
 )
 
 __all__ = [
+    'CROP_SCALE',
+    'CROP_SIZE',
     'DARK_FRACTION',
     'DETECT_WIDTH',
     'FaceBox',
@@ -29,6 +37,8 @@ __all__ = [
     'QUALITY_COLUMNS',
     'box_from_mask',
     'central_half',
+    'crop_box',
+    'crop_face',
     'detect_face',
     'detect_faces',
     'frame_quality',

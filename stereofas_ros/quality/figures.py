@@ -20,7 +20,7 @@ NAN = float('nan')
 # The flat columns of FrameQuality.to_row(), in order (a manifest's quality columns).
 QUALITY_COLUMNS = ('face_found', 'box_x', 'box_y', 'box_w', 'box_h', 'sharpness',
                    'rgb_mean', 'rgb_clipped', 'ir_mean', 'ir_saturated', 'ir_dark',
-                   'distance_m', 'depth_valid')
+                   'face_distance_m', 'depth_valid')
 
 
 @dataclass(frozen=True)
@@ -51,12 +51,15 @@ central half (:func:`central_half`, m), the head's distance;
 
     def to_row(self) -> dict[str, Any]:
         """The figures as flat columns (``QUALITY_COLUMNS``), the box as box_x .. box_h
-        (-1 without a box)."""
-        figures = {k: v for k, v in asdict(self).items() if k != 'box'}
+        (-1 without a box), ``distance_m`` as ``face_distance_m`` (a manifest's
+        ``distance_m`` is the distance the session recorded)."""
+        figures = {k: v for k, v in asdict(self).items() if k not in ('box', 'distance_m')}
+        figures['face_distance_m'] = self.distance_m
         b = self.box
         box = {'box_x': b.x, 'box_y': b.y, 'box_w': b.w, 'box_h': b.h} if b else \
             dict.fromkeys(('box_x', 'box_y', 'box_w', 'box_h'), -1)
-        return {'face_found': self.face_found, **box, **figures}
+        row = {'face_found': self.face_found, **box, **figures}
+        return {k: row[k] for k in QUALITY_COLUMNS}
 
 
 def ir_full_scale(ir: np.ndarray) -> int:

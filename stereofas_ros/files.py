@@ -51,3 +51,16 @@ def mkdir_private(path: str | os.PathLike[str], exist_ok: bool = False) -> Path:
             raise
     os.chmod(p, DIR_MODE)
     return p
+
+
+def makedirs_private(path: str | os.PathLike[str]) -> Path:
+    """``path`` and its missing parents, each made 0700 (existing ones are left as they
+    are)."""
+    p = Path(path)
+    missing = []
+    while not p.is_dir():
+        missing.append(p)
+        p = p.parent
+    for m in reversed(missing):
+        mkdir_private(m, exist_ok=True)
+    return Path(path)

@@ -39,11 +39,10 @@ from stereofas_ros.dataset.options import BuildOptions
 from stereofas_ros.dataset.session_task import (
     SessionResult,
     build_session,
-    makedirs_private,
     session_output,
 )
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.files import atomic_write_text
+from stereofas_ros.files import atomic_write_text, makedirs_private
 
 SESSION_COLUMNS = ('session', 'status', 'frames', 'face_frames', 'kept_frames', 'reused',
                    'wall_s')

@@ -26,10 +26,9 @@ from stereofas_ros.dataset.layout import (
     SPLITS,
 )
 from stereofas_ros.dataset.manifest import read_csv, read_parquet
-from stereofas_ros.dataset.session_task import makedirs_private
 from stereofas_ros.dataset.split import GRANDTEST
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.files import atomic_write_text
+from stereofas_ros.files import atomic_write_text, makedirs_private
 
 HISTOGRAMS = ('sharpness', 'rgb_mean', 'ir_mean', 'ir_saturated', 'face_distance_m',
               'depth_valid')

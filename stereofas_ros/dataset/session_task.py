@@ -10,6 +10,7 @@ later build with the same hashes reuses it.
 
 from __future__ import annotations
 
+import csv
 import os
 import shutil
 import time
@@ -34,8 +35,8 @@ from stereofas_ros.dataset.layout import (
 from stereofas_ros.dataset.manifest import manifest_table, write_parquet
 from stereofas_ros.dataset.options import BuildOptions
 from stereofas_ros.errors import StereofasError
-from stereofas_ros.files import atomic_write_text, mkdir_private
-from stereofas_ros.offline import export_bag, write_private
+from stereofas_ros.files import atomic_write_text, makedirs_private, mkdir_private
+from stereofas_ros.offline import encode_png, export_bag, write_private
 from stereofas_ros.quality import FaceBox, FrameQuality, crop_face, detect_face, frame_quality
 from stereofas_ros.session import SessionMetadata, read_session_yaml
 
@@ -91,19 +92,10 @@ def _read(path: Path, color: bool = False) -> np.ndarray:
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if color else img
 
 
-def _encode(img: np.ndarray, color: bool) -> bytes:
-    ok, buf = cv2.imencode('.png', cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if color else img)
-    if not ok:
-        raise StereofasError(f'expected to encode a {img.dtype} {img.shape} crop, got a failure')
-    return buf.tobytes()
-
-
 def face_rows(folder: Path, name: str, prefix: str, meta: SessionMetadata,
               options: BuildOptions) -> list[dict[str, Any]]:
     """Face box, quality and crops of every frame of an exported session ``folder``; the
     manifest rows, paths prefixed with ``prefix`` (the folder's place in the data set)."""
-    import csv
-
     with open(folder / 'index.csv', newline='') as f:
         frames = list(csv.DictReader(f))
     for sub in CROP_IMAGES:
@@ -139,19 +131,9 @@ def _write_crops(folder: Path, fname: str, box: FaceBox, images: tuple[np.ndarra
         crop = crop_face(img, box, options.crop_size, nearest=sub == 'depth',
                          scale=options.crop_scale)
         rel = f'{CROPS_DIR}/{sub}/{fname}'
-        write_private(folder / rel, _encode(crop, color=sub == 'rgb'), overwrite=True)
+        write_private(folder / rel, encode_png(crop, color=sub == 'rgb'), overwrite=True)
         out[f'crop_{sub}'] = f'{prefix}/{rel}'
     return out
-
-
-def makedirs_private(path: Path) -> None:
-    """``path`` and its missing parents, each 0700 (biometric data)."""
-    missing = []
-    while not path.is_dir():
-        missing.append(path)
-        path = path.parent
-    for p in reversed(missing):
-        mkdir_private(p, exist_ok=True)
 
 
 def build_session(session_dir: str, name: str, out: str, options: BuildOptions,

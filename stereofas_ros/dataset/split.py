@@ -17,9 +17,8 @@ import yaml
 from stereofas_ros.contract import FILE_MODE
 from stereofas_ros.dataset.layout import MANIFEST_PARQUET, PROTOCOLS_DIR, SPLITS
 from stereofas_ros.dataset.manifest import read_parquet, write_csv
-from stereofas_ros.dataset.session_task import makedirs_private
 from stereofas_ros.errors import ConfigError, StereofasError
-from stereofas_ros.files import atomic_write_text
+from stereofas_ros.files import atomic_write_text, makedirs_private
 
 LIVE = 'live'
 GRANDTEST = 'grandtest'

@@ -86,15 +86,16 @@ def main() -> int:
         load_start = os.getloadavg()
         results: dict[str, dict] = {}
 
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for i in range(args.sessions):
             name = f'session_{i:02d}'
             processed = tmp / 'baseline' / name / 'bag'
             process_bag(root / name / 'bag', processed, jobs=2)
             export_bag(processed, tmp / 'baseline_export' / name, jobs=2)
         wall = time.perf_counter() - t
-        results['process+export (jobs 2)'] = {'wall_s': wall,
-                                              'sessions_per_min': args.sessions / wall * 60}
+        results['process+export (jobs 2)'] = {
+            'wall_s': wall, 'sessions_per_min': args.sessions / wall * 60,
+            'main_process_cpu_s_mean': (time.process_time() - c) / args.sessions}
         print(f'process + export, one bag after another: {wall:.1f} s', flush=True)
 
         for n in args.workers:
@@ -102,12 +103,14 @@ def main() -> int:
             summary = build_dataset(root, tmp / f'dataset_{n}', workers=n)
             wall = time.perf_counter() - t
             assert not summary.failed, summary.failed
-            task_s = sum(r.wall_s for r in summary.results)
+            task_s = sum(r.wall_s for r in summary.results) / args.sessions
+            cpu_s = sum(r.cpu_s for r in summary.results) / args.sessions
             results[f'dataset build --workers {n}'] = {
                 'wall_s': wall, 'sessions_per_min': args.sessions / wall * 60,
-                'task_s_sum': task_s, 'frames': summary.frames}
-            print(f'dataset build --workers {n}: {wall:.1f} s ({task_s:.1f} s in the'
-                  ' session tasks)', flush=True)
+                'task_wall_s_mean': task_s, 'task_cpu_s_mean': cpu_s,
+                'frames': summary.frames}
+            print(f'dataset build --workers {n}: {wall:.1f} s; a session task: {task_s:.1f} s'
+                  f' wall, {cpu_s:.1f} s CPU of its thread', flush=True)
         dask = dask_round_trip_ms()
         print(f'LocalCluster(2) start {dask["cluster_start_s"]:.1f} s; a 1.4 MB frame there'
               f' and back through Dask: {dask["frame_round_trip_ms"]:.1f} ms', flush=True)

@@ -15,6 +15,8 @@ from stereofas_ros.quality import (
     FaceBox,
     box_from_mask,
     central_half,
+    crop_box,
+    crop_face,
     detect_face,
     frame_quality,
     sharpness,
@@ -149,3 +151,18 @@ def test_face_box_geometry():
     assert box_from_mask(np.zeros((4, 4), bool)) is None
     with pytest.raises(Exception, match='positive size'):
         FaceBox(0, 0, 0, 5)
+
+
+def test_crops_are_square_fixed_size_and_zero_outside():
+    img = np.arange(100 * 100, dtype=np.uint16).reshape(100, 100)
+    box = FaceBox(40, 30, 20, 20)
+    crop = crop_face(img, box, size=20, nearest=True, scale=1.0)
+    np.testing.assert_array_equal(crop, img[30:50, 40:60])  # same size: the pixels as they are
+    assert crop_box(FaceBox(10, 10, 20, 40), 1.5) == FaceBox(-10, 0, 60, 60)
+    edge = crop_face(img, FaceBox(90, 90, 20, 20), size=20, nearest=True, scale=1.0)
+    np.testing.assert_array_equal(edge[:10, :10], img[90:, 90:])
+    assert not edge[10:].any() and not edge[:, 10:].any()  # outside the image: zero
+    rgb = np.full((50, 50, 3), 200, np.uint8)
+    small = crop_face(rgb, FaceBox(10, 10, 30, 30), size=16)
+    assert small.shape == (16, 16, 3) and small.dtype == np.uint8 and (small == 200).all()
+    assert crop_face(rgb, FaceBox(100, 100, 5, 5), size=8).shape == (8, 8, 3)

@@ -45,7 +45,7 @@ from stereofas_ros.errors import StereofasError
 from stereofas_ros.files import atomic_write_text, makedirs_private
 
 SESSION_COLUMNS = ('session', 'status', 'frames', 'face_frames', 'kept_frames', 'reused',
-                   'wall_s')
+                   'wall_s', 'cpu_s')
 
 Progress = Callable[[SessionResult], None]
 
@@ -144,7 +144,8 @@ def _write_sessions_csv(path: Path, summary: BuildSummary, table: pa.Table) -> P
     for r in sorted(summary.results, key=lambda r: r.session):
         w.writerow({'session': r.session, 'status': r.status, 'frames': r.frames,
                     'face_frames': r.face_frames, 'kept_frames': kept.get(r.session, 0),
-                    'reused': r.reused, 'wall_s': f'{r.wall_s:.3f}'})
+                    'reused': r.reused, 'wall_s': f'{r.wall_s:.3f}',
+                    'cpu_s': f'{r.cpu_s:.3f}'})
     return atomic_write_text(path, buf.getvalue(), mode=FILE_MODE, backup=False)
 
 

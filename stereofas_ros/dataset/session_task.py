@@ -54,6 +54,7 @@ class SessionResult:
     face_frames: int = 0
     reused: bool = False
     wall_s: float = 0.0
+    cpu_s: float = 0.0  # CPU time of the thread that ran the task
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -140,7 +141,7 @@ def build_session(session_dir: str, name: str, out: str, options: BuildOptions,
                   force: bool = False) -> SessionResult:
     """The session folder ``session_dir`` into the data set ``out`` as session ``name``;
     never raises for a problem of the session: the result carries the error."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     folder = Path(session_dir)
     dest = session_output(out, name)
     partial = dest.with_name(f'.{dest.name}.partial')
@@ -172,10 +173,11 @@ def build_session(session_dir: str, name: str, out: str, options: BuildOptions,
         os.replace(partial, dest)
     else:
         mkdir_private(dest)
-    result.wall_s = time.perf_counter() - t0
+    result.wall_s, result.cpu_s = time.perf_counter() - t0, time.thread_time() - c0
     _write_record(dest, {
         'session': name, 'source': str(folder.resolve()), 'status': result.status,
         'frames': result.frames, 'face_frames': result.face_frames, 'notes': result.notes,
         'fingerprint': fingerprint, 'options': options.to_dict(),
-        'time': datetime.now(timezone.utc).isoformat(), 'wall_s': round(result.wall_s, 3)})
+        'time': datetime.now(timezone.utc).isoformat(), 'wall_s': round(result.wall_s, 3),
+        'cpu_s': round(result.cpu_s, 3)})
     return result

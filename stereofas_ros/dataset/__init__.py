@@ -33,6 +33,7 @@ from stereofas_ros.dataset.layout import (
 from stereofas_ros.dataset.loader import (
     MODALITIES,
     FASDataset,
+    read_image,
 )
 from stereofas_ros.dataset.manifest import (
     MANIFEST_COLUMNS,
@@ -98,6 +99,7 @@ __all__ = [
     'manifest_table',
     'parse_ratios',
     'read_csv',
+    'read_image',
     'read_parquet',
     'run_tasks',
     'session_fingerprint',

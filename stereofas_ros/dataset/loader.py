@@ -20,6 +20,18 @@ from stereofas_ros.errors import StereofasError
 MODALITIES = ('rgb', 'ir', 'depth', 'rgbi')
 
 
+def read_image(path: Path, modality: str) -> np.ndarray:
+    """A data set's PNG as stored, colour ones in R, G, B(, A) order."""
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise StereofasError(f'expected a readable {modality} image at {path}, got none')
+    if modality == 'rgb':
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    if modality == 'rgbi':
+        return cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
+    return img
+
+
 class FASDataset:
     """Frames of the data set at ``root``.
 
@@ -64,22 +76,12 @@ class FASDataset:
         """(N,) int64: 1 live, 0 attack."""
         return np.array([int(r['attack_type'] == LIVE) for r in self.rows], np.int64)
 
-    def _image(self, rel: str, modality: str) -> np.ndarray:
-        path = self.root / rel
-        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise StereofasError(f'expected a readable image at {path}, got none')
-        if modality == 'rgb':
-            return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        if modality == 'rgbi':
-            return cv2.cvtColor(img, cv2.COLOR_BGRA2RGBA)
-        return img
-
     def __getitem__(self, index: int) -> Any:
         if not -len(self) <= index < len(self):
             raise IndexError(f'expected an index below {len(self)}, got {index}')
         r = self.rows[index]
-        item: dict[str, Any] = {m: self._image(r[c], m) for m, c in self._cols.items()}
+        item: dict[str, Any] = {m: read_image(self.root / r[c], m)
+                                for m, c in self._cols.items()}
         item.update(label=int(r['attack_type'] == LIVE), attack_type=r['attack_type'],
                     subject_id=r['subject_id'], session=r['session'], frame=r['frame'])
         return self.transform(item) if self.transform is not None else item

@@ -32,6 +32,7 @@ from stereofas_ros.dataset.layout import (
     FRAMES_PARQUET,
     SESSIONS_DIR,
 )
+from stereofas_ros.dataset.loader import read_image
 from stereofas_ros.dataset.manifest import manifest_table, write_parquet
 from stereofas_ros.dataset.options import BuildOptions
 from stereofas_ros.errors import StereofasError
@@ -86,13 +87,6 @@ def _remove(path: Path) -> None:
         path.unlink()
 
 
-def _read(path: Path, color: bool = False) -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_UNCHANGED)
-    if img is None:
-        raise StereofasError(f'expected a readable image at {path}, got none')
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if color else img
-
-
 def face_rows(folder: Path, name: str, prefix: str, meta: SessionMetadata,
               options: BuildOptions) -> list[dict[str, Any]]:
     """Face box, quality and crops of every frame of an exported session ``folder``; the
@@ -110,8 +104,7 @@ def face_rows(folder: Path, name: str, prefix: str, meta: SessionMetadata,
         crops = dict.fromkeys(('crop_rgb', 'crop_ir', 'crop_depth'), '')
         quality = None
         if paths['rgb'] and paths['ir'] and paths['depth']:
-            rgb = _read(folder / paths['rgb'], color=True)
-            ir, depth = _read(folder / paths['ir']), _read(folder / paths['depth'])
+            rgb, ir, depth = (read_image(folder / paths[m], m) for m in CROP_IMAGES)
             if i % options.detect_every == 0:
                 box = detect_face(rgb)
             quality = frame_quality(rgb, ir, depth, box) if box is not None else None

@@ -28,6 +28,7 @@ from stereofas_ros.dataset import (
     find_sessions,
     split_sizes,
     split_subjects,
+    write_report,
 )
 from stereofas_ros.offline import record_synthetic_session
 from stereofas_ros.quality import FaceBox, box_from_mask, crop_face
@@ -259,12 +260,20 @@ def test_face_boxes_quality_and_crops_against_the_synthetic_truth(built):
     assert m['face_found'] and m['crop_ir']
 
 
-def test_min_quality_leaves_frames_out(built, root, tmp_path):
+def test_min_quality_leaves_frames_out(built, root, capsys):
     _, out = built['here']
     kept = build_dataset(root, out, workers=1, min_quality={'depth_valid': 0.5})
     faces = sum(r['face_found'] for r in manifest_rows(built['cluster'][1]))
     assert kept.frames == faces and kept.dropped == FRAMES * (len(SESSIONS) - 1) - faces
     assert kept.reused == len(SESSIONS)
+    code = cli_main(['dataset', 'build', str(root), str(out), '--workers', '1', '--no-progress',
+                     '--min-quality', 'depth_valid=0.5', '--min-quality', 'sharpness=0'])
+    printed = capsys.readouterr()
+    assert code == 1 and f'{kept.dropped} left out by --min-quality' in printed.out
+    assert cli_main(['dataset', 'build', str(root), str(out), '--min-quality', 'sharp']) == 2
+    assert 'expected --min-quality FIGURE=VALUE' in capsys.readouterr().err
+    assert cli_main(['dataset', 'build', str(root), str(out), '--min-quality', 'glare=1']) == 2
+    assert 'expected a --min-quality figure' in capsys.readouterr().err
     build_dataset(root, out, workers=1)  # back to the full manifest for the other tests
 
 
@@ -344,6 +353,7 @@ def test_fas_dataset_gives_arrays_and_labels(built):
 
 def test_report_is_a_static_page_with_its_charts(built):
     _, out = built['here']
+    write_report(out)
     page = (out / 'report.html').read_text()
     charts = [line.split('src="')[1].split('"')[0] for line in page.splitlines()
               if '<img src="' in line]

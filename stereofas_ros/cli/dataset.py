@@ -33,7 +33,7 @@ def add_parser(sub) -> None:
                    ' tcp://host:8786 (`dask scheduler`, `dask worker ADDRESS`)')
     b.add_argument('--workers', type=int, default=default_jobs(),
                    help='LocalCluster worker processes (default: the CPUs, at most 8); 1: in'
-                   ' this process, without Dask')
+                   ' this process, without Dask; ignored with --scheduler')
     b.add_argument('--force', action='store_true', help='rebuild every session')
     b.add_argument('--min-quality', metavar='FIGURE=VALUE', action='append', default=[],
                    help='leave frames with FIGURE below VALUE (or no face) out of the'

@@ -37,7 +37,9 @@ setup(
     ],
     # rosbags: bag/mcapchunks.py patches the 0.11 writer's internals (others: plain writer).
     install_requires=['numpy', 'opencv-python-headless', 'PyYAML', 'rosbags>=0.11,<0.12',
-                      'mcap>=1.6,<2',
+                      'mcap>=1.6,<2', 'scikit-image',
+                      # stereofas dataset: Dask campaigns, Parquet manifest, bar, charts
+                      'dask', 'distributed', 'pyarrow', 'tqdm', 'matplotlib',
                       # the operator console's web server (stereofas_ros/console/app.py)
                       'aiohttp>=3.9,<4'],
     extras_require={

@@ -8,5 +8,6 @@
     fill_upsampling_holes: true
     hole_fill_max_area: 0             # 0: off
     ir_bits: 10                       # significant bits of a mono16 IR image
+    max_image_size: 8192              # px, larger images / camera_info refused
     diagnostics.period_s: 1.0
     diagnostics.latency_budget_ms: 100.0

@@ -21,5 +21,6 @@
     min_depth_m: 0.15
     max_depth_m: 6.0
     threads: 1
+    max_image_size: 8192              # px, larger images / camera_info refused
     diagnostics.period_s: 1.0
     diagnostics.latency_budget_ms: 100.0

@@ -55,6 +55,10 @@ DEPTH_ENCODING = '16UC1'  # millimetres, 0 = invalid (REP 118)
 RGBI_ENCODING = '8UC4'    # R, G, B, IR960
 IR_BITS = 10  # significant bits of a mono16 IR image (the module's 10-bit sensor)
 
+# -- bounds on what sizes memory (checked before any allocation) --------------------------
+MAX_IMAGE_SIZE = 8192  # px, the largest width and height of an image or a camera_info
+MAX_TEXT_FILE_BYTES = 1 << 20  # a calibration, session, metadata or parameter YAML file
+
 # -- files --------------------------------------------------------------------------------
 DIR_MODE = 0o700   # session, bag and calibration folders: biometric data
 FILE_MODE = 0o600

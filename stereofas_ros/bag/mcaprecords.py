@@ -55,6 +55,9 @@ FOOTER_LEN = FRAME.size + FOOTER_BODY_LEN + len(MCAP_MAGIC)
 MESSAGE_HEAD_LEN = 22  # channel id, sequence, log time, publish time
 
 _KNOWN_COMPRESSIONS = ('', 'zstd', 'lz4')
+MAX_CHUNK_BYTES = 1 << 32
+"""The largest uncompressed chunk read (a writer closes chunks at about 1 MiB): a damaged
+size field is refused before a decompressor allocates it."""
 R = TypeVar('R', bound=McapRecord)
 
 
@@ -147,6 +150,11 @@ def chunk_data(chunk: Chunk) -> bytes:
     compression = chunk.compression
     if compression not in _KNOWN_COMPRESSIONS:  # the library would take it as uncompressed
         raise McapCorrupt(f'expected chunk compression "", zstd or lz4, got {compression!r}')
+    if chunk.uncompressed_size > MAX_CHUNK_BYTES or (
+            not compression and chunk.uncompressed_size != len(chunk.data)):
+        raise McapCorrupt(f'expected an uncompressed size of at most {MAX_CHUNK_BYTES} bytes'
+                          f' (that of the data when uncompressed), got'
+                          f' {chunk.uncompressed_size}')
     try:
         stream, size = get_chunk_data_stream(chunk, validate_crc=True)
         data = stream.read(size) if size else b''

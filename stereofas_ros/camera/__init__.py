@@ -25,6 +25,7 @@ from stereofas_ros.camera.model import (
     Distortion,
     DistortionModel,
     Intrinsics,
+    check_image_size,
     distort_normalized,
     paper_order_to_opencv,
     undistort_normalized,
@@ -44,7 +45,8 @@ from stereofas_ros.camera.rig import (
 __all__ = [
     'IDENTITY9', 'RIG_FILES', 'CameraModel', 'Distortion', 'DistortionModel', 'Extrinsics',
     'Intrinsics', 'Projector', 'Rig', 'camera_model_from_dict', 'camera_model_from_info',
-    'camera_model_to_dict', 'camera_model_to_yaml', 'default_rig_dir', 'distort_normalized',
+    'camera_model_to_dict', 'camera_model_to_yaml', 'check_image_size', 'default_rig_dir',
+    'distort_normalized',
     'extrinsics_from_dict', 'extrinsics_from_transform', 'extrinsics_to_yaml',
     'load_camera_model', 'load_extrinsics', 'load_projector', 'load_rig', 'load_yaml',
     'matrix_from_quaternion', 'paper_order_to_opencv', 'quaternion_from_matrix',

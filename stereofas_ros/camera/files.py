@@ -17,15 +17,14 @@ from stereofas_ros.camera.extrinsics import Extrinsics
 from stereofas_ros.camera.model import IDENTITY9, CameraModel, Distortion, Intrinsics
 from stereofas_ros.contract import IR_FRAME, RGB_FRAME
 from stereofas_ros.errors import CalibrationError
-from stereofas_ros.files import atomic_write_text
+from stereofas_ros.files import atomic_write_text, read_text_file
 
 
 def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     p = Path(path)
+    text = read_text_file(p, 'calibration', error=CalibrationError)
     try:
-        data = yaml.safe_load(p.read_text(encoding='utf-8'))
-    except FileNotFoundError:
-        raise CalibrationError(f'expected a calibration file, got no file at {p}') from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise CalibrationError(f'expected valid YAML in {p}, got: {exc}') from None
     if not isinstance(data, dict):

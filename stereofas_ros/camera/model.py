@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from stereofas_ros.contract import MAX_IMAGE_SIZE
 from stereofas_ros.errors import CalibrationError
 
 IDENTITY9 = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
@@ -68,8 +69,10 @@ class Intrinsics:
             int(width), int(height),
         )
 
-    def validate(self) -> None:
-        """Raise :class:`CalibrationError` unless all is finite, f > 0 and the size > 0."""
+    def validate(self, max_size: int = MAX_IMAGE_SIZE) -> None:
+        """Raise :class:`CalibrationError` unless all is finite, f > 0 and the size is in
+        [1, ``max_size``] (the bound on what an image of this camera allocates)."""
+        check_image_size(self.width, self.height, max_size, CalibrationError)
         vals = (self.fx, self.fy, self.cx, self.cy)
         if not all(math.isfinite(v) for v in vals):
             raise CalibrationError(f'expected finite intrinsics, got fx, fy, cx, cy = {vals}')
@@ -77,10 +80,17 @@ class Intrinsics:
             raise CalibrationError(
                 f'expected positive focal lengths, got fx={self.fx}, fy={self.fy}'
             )
-        if self.width <= 0 or self.height <= 0:
-            raise CalibrationError(
-                f'expected a positive image size, got {self.width}x{self.height}'
-            )
+
+
+def check_image_size(width: int, height: int, max_size: int = MAX_IMAGE_SIZE,
+                     error: type[Exception] = CalibrationError) -> None:
+    """Raise ``error`` unless 0 < width, height <= ``max_size`` (before anything of that
+    size is allocated)."""
+    if width <= 0 or height <= 0:
+        raise error(f'expected a positive image size, got {width}x{height}')
+    if width > max_size or height > max_size:
+        raise error(f'expected an image size of at most {max_size}x{max_size}, got'
+                    f' {width}x{height}')
 
 
 class DistortionModel(enum.Enum):
@@ -271,9 +281,10 @@ class CameraModel:
     def R(self) -> np.ndarray:
         return np.asarray(self.rectification, dtype=np.float64).reshape(3, 3)
 
-    def validate(self) -> None:
-        """Raise :class:`CalibrationError` on zero, negative or non-finite values."""
-        self.intrinsics.validate()
+    def validate(self, max_size: int = MAX_IMAGE_SIZE) -> None:
+        """Raise :class:`CalibrationError` on zero, negative or non-finite values, or a size
+        over ``max_size``."""
+        self.intrinsics.validate(max_size)
         Distortion.create(self.distortion.model, self.distortion.coeffs)
         if len(self.rectification) != 9 or (self.projection is not None
                                             and len(self.projection) != 12):

@@ -35,7 +35,14 @@ from stereofas_ros.ros.conversions import (
 )
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
 from stereofas_ros.ros.newest_extrinsics import NewestExtrinsics
-from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.params import (
+    Param,
+    check_update,
+    declare,
+    make_qos,
+    max_image_size_param,
+    qos_params,
+)
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 
@@ -52,6 +59,7 @@ SPECS = [
     Param('extrinsics.file', '', 'T_rgb_from_ir YAML; empty: the extrinsics/ir_to_rgb topic',
           read_only=True),
     *stage_params(AlignParams),
+    max_image_size_param(),
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort'),
     *diagnostics_params(),
@@ -133,15 +141,17 @@ class D2CAligner(Node):
         if self.extrinsics is None:
             raise StereofasError('expected extrinsics (topic extrinsics/ir_to_rgb or'
                                  ' extrinsics.file), got none yet')
-        ir_model = model_from_camera_info(depth_info, 'depth')
-        rgb_model = model_from_camera_info(rgb_info, 'rgb')
+        bound = self.p['max_image_size']  # all checked before the alignment allocates
+        ir_model = model_from_camera_info(depth_info, 'depth', bound)
+        rgb_model = model_from_camera_info(rgb_info, 'rgb', bound)
+        depth_img = image_array(depth, DEPTH_ENCODINGS, 'depth/image_raw', bound)
+        ir_img = image_array(ir, IR_ENCODINGS, 'ir/image_raw', bound)
+        rgb_img = rgb8(image_array(rgb, RGB_ENCODINGS, 'rgb/image_raw', bound), rgb.encoding)
         if self.stage.prepare(ir_model, rgb_model, self.extrinsics):
             self.get_logger().info('calibration changed: alignment rebuilt')
-        rgb_img = rgb8(image_array(rgb, RGB_ENCODINGS, 'rgb/image_raw'), rgb.encoding)
         with self.diag.stage('align', DIAG_STREAM):
-            out = self.stage.run(image_array(depth, DEPTH_ENCODINGS, 'depth/image_raw'),
-                                 image_array(ir, IR_ENCODINGS, 'ir/image_raw'), rgb_img,
-                                 ir_model, rgb_model, self.extrinsics)
+            out = self.stage.run(depth_img, ir_img, rgb_img, ir_model, rgb_model,
+                                 self.extrinsics)
         stamp, frame = rgb.header.stamp, rgb.header.frame_id
         self.pub['depth'].publish(numpy_to_image(out.depth_mm, DEPTH_ENCODING, stamp=stamp,
                                                  frame_id=frame))

@@ -33,7 +33,14 @@ from stereofas_ros.pipeline import (
 )
 from stereofas_ros.ros.conversions import model_from_camera_info, numpy_to_image, stamp_to_ns
 from stereofas_ros.ros.diagnostics import DiagnosticsPublisher, diagnostics_params
-from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
+from stereofas_ros.ros.params import (
+    Param,
+    check_update,
+    declare,
+    make_qos,
+    max_image_size_param,
+    qos_params,
+)
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 
@@ -58,6 +65,7 @@ SPECS = [
     *MATCHER_SPECS,
     *qos_params('qos', 'reliable'),
     *qos_params('sub_qos', 'best_effort', depth=2),
+    max_image_size_param(),
     *diagnostics_params(),
 ]
 SPEC_BY_NAME = {p.name: p for p in SPECS}
@@ -168,12 +176,14 @@ class SpeckleDepthNode(Node):
     def _process(self, items: dict) -> None:
         info: CameraInfo = items['info']
         first = items['img'] if self.mono else items['left']
+        bound = self.p['max_image_size']  # both checked before the stage allocates anything
+        model = model_from_camera_info(info, 'ir', bound)
+        image = image_array(first, SPECKLE_ENCODINGS, 'image_raw', bound)
         stage = self._build(first.width, first.height)
         right = None if self.mono else image_array(items['right'], SPECKLE_ENCODINGS,
-                                                   'right/image_raw')
+                                                   'right/image_raw', bound)
         with self.diag.stage('depth', 'depth/image_raw'):
-            result = stage.run(model_from_camera_info(info, 'ir'),
-                               image_array(first, SPECKLE_ENCODINGS, 'image_raw'), right)
+            result = stage.run(model, image, right)
         header = first.header
         self.pub.publish(numpy_to_image(result.depth_mm, DEPTH_ENCODING, stamp=header.stamp,
                                         frame_id=header.frame_id))

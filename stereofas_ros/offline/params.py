@@ -13,6 +13,7 @@ import yaml
 
 from stereofas_ros.contract import SESSION_YAML
 from stereofas_ros.errors import ConfigError
+from stereofas_ros.files import read_text_file
 from stereofas_ros.pipeline import PipelineParams
 from stereofas_ros.session import SessionInfo
 
@@ -28,9 +29,10 @@ def params_from_section(section: Mapping[str, Any], where: str) -> PipelineParam
 def load_params_file(path: str | os.PathLike[str]) -> PipelineParams:
     """A ``--params`` file: YAML with ``depth:`` and/or ``align:`` mappings of stage
     parameters (a session.yaml, whose ``pipeline`` section is used, works too)."""
+    text = read_text_file(path, 'YAML parameter', error=ConfigError)
     try:
-        data = yaml.safe_load(Path(path).read_text(encoding='utf-8'))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         raise ConfigError(f'expected a readable YAML parameter file at {path}, got: {exc}'
                           ) from None
     section = data.get('pipeline', data) if isinstance(data, Mapping) else data

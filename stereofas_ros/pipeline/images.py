@@ -14,6 +14,8 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
+from stereofas_ros.camera import check_image_size
+from stereofas_ros.contract import MAX_IMAGE_SIZE
 from stereofas_ros.errors import ImageFormatError
 
 
@@ -61,7 +63,7 @@ def image_shape(fmt: PixelFormat, height: int, width: int) -> tuple[int, ...]:
 
 
 def image_array(msg: Any, encodings: Collection[str] | None = None,
-                what: str | None = None) -> np.ndarray:
+                what: str | None = None, max_size: int = MAX_IMAGE_SIZE) -> np.ndarray:
     """A view of an Image message's pixels, without copying.
 
     Returns (H, W) for one-channel encodings and (H, W, C) otherwise, with the encoding's
@@ -70,25 +72,26 @@ def image_array(msg: Any, encodings: Collection[str] | None = None,
     pixel) is skipped with strides. The view shares ``msg.data`` (writeable when that is an
     ``array.array``, read-only for ``bytes``); only when the message's byte order differs from
     the host's is a byte-swapped native copy returned. ``encodings``: the accepted ones (None:
-    any supported); ``what`` prefixes the error (e.g. the topic). Raises ImageFormatError.
+    any supported); ``what`` prefixes the error (e.g. the topic). Raises ImageFormatError,
+    also for a size over ``max_size`` x ``max_size`` or a step or data length that does not
+    fit the size (checked before anything is allocated).
     """
     try:
-        return _image_array(msg, encodings)
+        return _image_array(msg, encodings, max_size)
     except ImageFormatError as exc:
         if what:
             raise ImageFormatError(f'{what}: {exc}') from None
         raise
 
 
-def _image_array(msg: Any, encodings: Collection[str] | None) -> np.ndarray:
+def _image_array(msg: Any, encodings: Collection[str] | None, max_size: int) -> np.ndarray:
     if encodings is not None and msg.encoding not in encodings:
         raise ImageFormatError(
             f'expected an encoding in {sorted(encodings)}, got {msg.encoding!r}'
         )
     fmt = pixel_format(msg.encoding)
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
-    if height <= 0 or width <= 0:
-        raise ImageFormatError(f'expected a positive image size, got {width}x{height}')
+    check_image_size(width, height, max_size, ImageFormatError)
     row_bytes = width * fmt.bytes_per_pixel
     if step < row_bytes:
         raise ImageFormatError(

@@ -26,6 +26,7 @@ from stereofas_ros.camera import (
     matrix_from_quaternion,
     quaternion_from_matrix,
 )
+from stereofas_ros.contract import MAX_IMAGE_SIZE
 from stereofas_ros.errors import ImageFormatError
 from stereofas_ros.pipeline import ENCODINGS, PixelFormat, image_array, image_shape, pixel_format
 
@@ -128,9 +129,10 @@ def camera_info_from_model(
     return msg
 
 
-def model_from_camera_info(msg: CameraInfo, name: str = 'camera') -> CameraModel:
+def model_from_camera_info(msg: CameraInfo, name: str = 'camera',
+                           max_size: int = MAX_IMAGE_SIZE) -> CameraModel:
     """A validated :class:`CameraModel` from a CameraInfo (see ``camera_model_from_info``)."""
-    return camera_model_from_info(msg, name)
+    return camera_model_from_info(msg, name, max_size)
 
 
 def transform_from_extrinsics(

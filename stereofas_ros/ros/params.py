@@ -30,6 +30,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from stereofas_ros.contract import MAX_IMAGE_SIZE
 from stereofas_ros.errors import ConfigError
 
 TYPE_NAMES = {
@@ -196,6 +197,14 @@ def qos_params(prefix: str, reliability: str, depth: int = 5) -> list[Param]:
         Param(f'{prefix}.depth', depth, f'{prefix} QoS history depth', read_only=True,
               range=(1, 1000)),
     ]
+
+
+def max_image_size_param() -> Param:
+    """``max_image_size``: the bound on the width and height of every image and camera_info a
+    node takes (checked before anything of that size is allocated)."""
+    return Param('max_image_size', MAX_IMAGE_SIZE, 'largest width and height (px) of an image'
+                 ' or camera_info taken; larger ones are refused', read_only=True,
+                 range=(16, 65536))
 
 
 def make_qos(reliability: str, depth: int) -> QoSProfile:

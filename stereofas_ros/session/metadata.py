@@ -21,6 +21,7 @@ from typing import Any
 import yaml
 
 from stereofas_ros.errors import SessionError
+from stereofas_ros.files import read_text_file
 
 ID_MAX_LEN = 64
 SHORT_TEXT_MAX_LEN = 256
@@ -184,10 +185,7 @@ class SessionMetadata:
 def load_metadata(path: str | os.PathLike[str]) -> SessionMetadata:
     """Read metadata from a YAML file: a plain mapping or a ``session.yaml``."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding='utf-8')
-    except OSError as exc:
-        raise SessionError(f'expected a readable metadata file at {p}, got: {exc}') from None
+    text = read_text_file(p, 'metadata', error=SessionError)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -15,7 +15,7 @@ import yaml
 
 from stereofas_ros.contract import FILE_MODE, SESSION_YAML
 from stereofas_ros.errors import SessionError
-from stereofas_ros.files import atomic_write_text
+from stereofas_ros.files import atomic_write_text, read_text_file
 from stereofas_ros.session.metadata import SessionMetadata
 
 SESSION_FORMAT = 1
@@ -86,10 +86,9 @@ def read_session_yaml(path: str | os.PathLike[str]) -> tuple[SessionMetadata, di
     p = Path(path)
     if p.is_dir():
         p = p / SESSION_YAML
+    text = read_text_file(p, SESSION_YAML, error=SessionError)
     try:
-        data = yaml.safe_load(p.read_text(encoding='utf-8'))
-    except OSError as exc:
-        raise SessionError(f'expected a readable {SESSION_YAML} at {p}, got: {exc}') from None
+        data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         raise SessionError(f'expected valid YAML in {p}, got: {exc}') from None
     if not isinstance(data, dict) or not isinstance(data.get('metadata'), Mapping):

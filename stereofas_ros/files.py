@@ -55,6 +55,16 @@ def read_text_file(path: str | os.PathLike[str], what: str = 'text',
                     f' {exc.start}') from None
 
 
+def yaml_problem(exc: Exception) -> str:
+    """A YAML parser error in one line: the problem and where (PyYAML's own text spans
+    several lines with a caret under the place)."""
+    problem = getattr(exc, 'problem', None)
+    mark = getattr(exc, 'problem_mark', None)
+    if problem and mark is not None:
+        return f'{problem} at line {mark.line + 1}, column {mark.column + 1}'
+    return ' '.join(str(exc).split())
+
+
 def _refuse_special(p: Path) -> None:
     """Refuse to replace a symlink or anything but a regular file at ``p``."""
     try:

@@ -17,7 +17,7 @@ from stereofas_ros.camera.extrinsics import Extrinsics
 from stereofas_ros.camera.model import IDENTITY9, CameraModel, Distortion, Intrinsics
 from stereofas_ros.contract import IR_FRAME, RGB_FRAME
 from stereofas_ros.errors import CalibrationError
-from stereofas_ros.files import atomic_write_text, read_text_file
+from stereofas_ros.files import atomic_write_text, read_text_file, yaml_problem
 
 
 def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -26,7 +26,8 @@ def load_yaml(path: str | os.PathLike[str]) -> dict[str, Any]:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise CalibrationError(f'expected valid YAML in {p}, got: {exc}') from None
+        raise CalibrationError(f'expected valid YAML in {p}, got: {yaml_problem(exc)}'
+                               ) from None
     if not isinstance(data, dict):
         raise CalibrationError(f'expected a YAML mapping in {p}, got {type(data).__name__}')
     return data

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from stereofas_ros.align import D2COptions, DepthToColor, make_rgbi
 from stereofas_ros.camera import load_camera_model, load_extrinsics
-from stereofas_ros.cli._io import read_image, write_image
+from stereofas_ros.cli._io import add_force, check_outputs, read_image, write_image
 from stereofas_ros.errors import StereofasError
 
 
@@ -23,6 +23,7 @@ def add_parser(sub) -> None:
     p.add_argument('--no-fill', action='store_true', help='leave upsampling holes empty')
     p.add_argument('--hole-fill', type=int, default=0, metavar='PIXELS',
                    help='fill holes of missing depth up to this area (default 0: off)')
+    add_force(p)
     p.set_defaults(func=run)
 
 
@@ -35,23 +36,26 @@ def run(args) -> int:
         raise StereofasError('expected --ir for --out-rgbi (its fourth channel)')
     import numpy as np
 
+    check_outputs((args.out, args.out_ir, args.out_rgbi), args.force)
     ir_model = load_camera_model(args.ir_info)
     rgb_model = load_camera_model(args.rgb_info)
     aligner = DepthToColor(ir_model, rgb_model, load_extrinsics(args.extrinsics),
                            D2COptions(not args.no_fill, args.hole_fill))
     depth = read_image(args.depth, dtype=np.uint16, what='16-bit depth')
+    ir = read_image(args.ir, what='IR') if args.ir else None
+    rgb = read_image(args.rgb, color=True, what='RGB') if args.out_rgbi else None
+    # everything computed before anything is written: a failure leaves no output behind
     al = aligner.align(depth)
+    ir_al = al.image(ir) if ir is not None else None
+    rgbi = None
+    if rgb is not None and ir_al is not None:
+        rgbi = make_rgbi(rgb, ir_al, 8 if ir_al.dtype == np.uint8 else args.ir_bits)
     write_image(args.out, al.depth_mm)
     print(f'{args.out}: {int((al.depth_mm > 0).sum())} of {al.depth_mm.size} pixels with depth')
-    if args.ir:
-        ir = read_image(args.ir, what='IR')
-        ir_al = al.image(ir)
-        if args.out_ir:
-            write_image(args.out_ir, ir_al)
-            print(f'{args.out_ir}: registered IR')
-        if args.out_rgbi:
-            rgb = read_image(args.rgb, color=True, what='RGB')
-            write_image(args.out_rgbi, make_rgbi(rgb, ir_al, 8 if ir_al.dtype == np.uint8
-                                                 else args.ir_bits), rgb=True)
-            print(f'{args.out_rgbi}: RGB + IR960 (alpha)')
+    if args.out_ir and ir_al is not None:
+        write_image(args.out_ir, ir_al)
+        print(f'{args.out_ir}: registered IR')
+    if args.out_rgbi and rgbi is not None:
+        write_image(args.out_rgbi, rgbi, rgb=True)
+        print(f'{args.out_rgbi}: RGB + IR960 (alpha)')
     return 0

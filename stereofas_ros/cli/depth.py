@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from stereofas_ros.camera import Projector, load_camera_model, load_projector
-from stereofas_ros.cli._io import read_image, write_image
+from stereofas_ros.cli._io import add_force, check_outputs, read_image, write_image, write_npy
 from stereofas_ros.depth import BinocularDepth, MatcherConfig, SpeckleDepth
 from stereofas_ros.errors import StereofasError
 
@@ -37,6 +37,7 @@ def add_parser(sub) -> None:
     p.add_argument('--num-disparities', type=int)
     p.add_argument('--min-depth', type=float, default=d.min_depth_m, help='m')
     p.add_argument('--max-depth', type=float, default=d.max_depth_m, help='m')
+    add_force(p)
     p.set_defaults(func=run)
 
 
@@ -65,6 +66,7 @@ def run(args) -> int:
     if mono == bool(args.left or args.right):
         raise StereofasError('expected either --speckle (monocular) or --left and --right'
                              ' (binocular)')
+    check_outputs((args.out, args.disparity_out), args.force)
     fx, proj = _geometry(args)
     cfg = MatcherConfig(block_size=args.block_size, min_depth_m=args.min_depth,
                         max_depth_m=args.max_depth)
@@ -90,7 +92,7 @@ def run(args) -> int:
             read_image(args.left, what='left'), read_image(args.right, what='right'))
     write_image(args.out, result.depth_mm)
     if args.disparity_out:
-        np.save(args.disparity_out, result.disparity.astype(np.float32))
+        write_npy(args.disparity_out, result.disparity.astype(np.float32))
     valid = result.depth_mm > 0
     med = float(np.median(result.depth_mm[valid])) if valid.any() else 0.0
     print(f'{args.out}: {valid.mean():.1%} valid, median depth {med:.0f} mm')

@@ -17,6 +17,7 @@ from stereofas_ros.contract import (
     FILE_MODE,
 )
 from stereofas_ros.errors import StereofasError
+from stereofas_ros.files import atomic_write_bytes
 from stereofas_ros.offline.calibration import (
     read_extrinsics_topic,
     resolve_calibration,
@@ -36,13 +37,21 @@ INDEX_COLUMNS = ('frame', 'stamp_ns', 'subject_id', 'attack_type', 'pai_id', 'rg
 
 
 def write_private(path: Path, data: bytes, overwrite: bool) -> None:
-    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
-    fd = os.open(path, flags, FILE_MODE)
+    """Write a 0600 file: a new one (``O_EXCL | O_NOFOLLOW``: never an existing file, never
+    through a symlink), or with ``overwrite`` atomically replacing a regular file (a symlink
+    refused); a failed write leaves no partial file."""
+    if overwrite:
+        atomic_write_bytes(path, data, mode=FILE_MODE, backup=False)
+        return
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, FILE_MODE)
     try:
         os.fchmod(fd, FILE_MODE)
         with os.fdopen(fd, 'wb') as f:
             fd = -1
             f.write(data)
+    except BaseException:
+        path.unlink(missing_ok=True)
+        raise
     finally:
         if fd >= 0:
             os.close(fd)

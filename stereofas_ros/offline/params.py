@@ -13,7 +13,7 @@ import yaml
 
 from stereofas_ros.contract import SESSION_YAML
 from stereofas_ros.errors import ConfigError
-from stereofas_ros.files import read_text_file
+from stereofas_ros.files import read_text_file, yaml_problem
 from stereofas_ros.pipeline import PipelineParams
 from stereofas_ros.session import SessionInfo
 
@@ -33,8 +33,8 @@ def load_params_file(path: str | os.PathLike[str]) -> PipelineParams:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise ConfigError(f'expected a readable YAML parameter file at {path}, got: {exc}'
-                          ) from None
+        raise ConfigError(f'expected a readable YAML parameter file at {path}, got:'
+                          f' {yaml_problem(exc)}') from None
     section = data.get('pipeline', data) if isinstance(data, Mapping) else data
     if not isinstance(section, Mapping) or not any(k in section for k in STAGES):
         raise ConfigError(f'{path}: expected depth: and/or align: parameter mappings, got'

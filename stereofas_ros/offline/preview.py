@@ -15,6 +15,7 @@ from stereofas_ros.contract import (
     IR_BITS,
 )
 from stereofas_ros.errors import StereofasError
+from stereofas_ros.files import check_new_output
 from stereofas_ros.offline.calibration import read_extrinsics_topic, resolve_calibration
 from stereofas_ros.offline.export import write_private
 from stereofas_ros.offline.frame_processor import FrameProcessor, FrameResult, encode_png
@@ -139,14 +140,12 @@ def preview_image(arrays: Mapping[str, np.ndarray]) -> np.ndarray:
 def preview_bag(bag_path: str | os.PathLike[str], out_png: str | os.PathLike[str], *,
                 frame: int | None = None, calibration_dir: str | os.PathLike[str] | None = None,
                 params_file: str | os.PathLike[str] | None = None, recompute: bool = False,
-                namespace: str | None = None
+                namespace: str | None = None, force: bool = False
                 ) -> tuple[Path, FrameResult, Report]:
     """Write the preview of frame ``frame`` (0-based; None: the first frame with everything
-    the preview shows) as a PNG (0600; it shows a face). Refuses to overwrite a file."""
-    out = Path(out_png)
-    if out.exists():
-        raise StereofasError(f'expected a new output file, got existing {out} (never'
-                             ' overwritten)')
+    the preview shows) as a PNG (0600; it shows a face). Refuses an existing file unless
+    ``force`` (then replaced atomically)."""
+    out = check_new_output(out_png, force)
     if frame is not None and frame < 0:
         raise StereofasError(f'expected --frame >= 0, got {frame}')
     t0 = time.perf_counter()
@@ -184,7 +183,7 @@ def preview_bag(bag_path: str | os.PathLike[str], out_png: str | os.PathLike[str
         opened.close()
     if out.parent and not out.parent.is_dir():
         out.parent.mkdir(parents=True, exist_ok=True)
-    write_private(out, encode_png(img, color=True), overwrite=False)
+    write_private(out, encode_png(img, color=True), overwrite=force)
     report.add(result)
     report.finish(t0)
     return out, result, report

@@ -3,6 +3,7 @@ decoder, synchronisers, and the health figures of the streams (/diagnostics). Li
 offline tools run frames through these alone."""
 
 from stereofas_ros.pipeline.health import (
+    ErrorFigures,
     Health,
     HealthReport,
     HealthRule,
@@ -55,6 +56,7 @@ __all__ = [
     'DepthStage',
     'ExactSynchronizer',
     'Health',
+    'ErrorFigures',
     'HealthReport',
     'HealthRule',
     'Level',

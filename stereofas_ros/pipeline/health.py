@@ -26,7 +26,8 @@ monotonic clock. A stream's expected rate is given (a number or a callable read 
 report) or, when it is not, the rate of its input (:meth:`StreamHealth.tick_input`): a stage
 that loses frames shows it.
 CPU is the process's CPU time over wall time since the previous report, in percent of one
-core.
+core. :meth:`Health.count_error` counts an unexpected error the node survived (WARN while
+one is in the window).
 """
 
 from __future__ import annotations
@@ -44,8 +45,8 @@ import numpy as np
 
 from stereofas_ros.errors import ConfigError
 
-__all__ = ['Health', 'HealthReport', 'HealthRule', 'Level', 'RateMeter', 'StreamFigures',
-           'StreamHealth', 'WindowedSamples', 'cdr_header_stamp_ns', 'judge']
+__all__ = ['ErrorFigures', 'Health', 'HealthReport', 'HealthRule', 'Level', 'RateMeter',
+           'StreamFigures', 'StreamHealth', 'WindowedSamples', 'cdr_header_stamp_ns', 'judge']
 
 Clock = Callable[[], int]  # nanoseconds
 Count = int | Callable[[], int]
@@ -321,11 +322,27 @@ class StreamHealth:
 
 
 @dataclass(frozen=True)
+class ErrorFigures:
+    """Unexpected errors a node survived (an exception out of a callback): how many so far,
+    how many in the last window, and the last one's text."""
+
+    count: int = 0
+    recent: int = 0
+    last: str = ''
+
+    @property
+    def level(self) -> Level:
+        return Level.WARN if self.recent else Level.OK
+
+
+@dataclass(frozen=True)
 class HealthReport:
-    """Every group's figures, and the process CPU (percent of one core, None at first)."""
+    """Every group's figures, the process CPU (percent of one core, None at first) and the
+    unexpected errors survived."""
 
     streams: tuple[StreamFigures, ...]
     cpu_percent: float | None
+    errors: ErrorFigures = ErrorFigures()
 
 
 class Health:
@@ -343,6 +360,23 @@ class Health:
         self._groups: dict[str, StreamHealth] = {}
         self._lock = threading.Lock()
         self._cpu_last = (clock(), process_clock())
+        self._errors: deque[int] = deque()
+        self._error_count = 0
+        self._last_error = ''
+
+    def count_error(self, text: str) -> None:
+        """One unexpected error survived (see :class:`ErrorFigures`)."""
+        with self._lock:
+            self._error_count += 1
+            self._last_error = text
+            self._errors.append(self._clock())
+
+    def errors(self) -> ErrorFigures:
+        start = self._clock() - int(self.rule.window_s * 1e9)
+        with self._lock:
+            while self._errors and self._errors[0] < start:
+                self._errors.popleft()
+            return ErrorFigures(self._error_count, len(self._errors), self._last_error)
 
     def _group(self, name: str, is_stream: bool) -> StreamHealth:
         with self._lock:
@@ -399,7 +433,8 @@ class Health:
     def report(self) -> HealthReport:
         with self._lock:
             groups = list(self._groups.values())
-        return HealthReport(tuple(g.figures() for g in groups), self.cpu_percent())
+        return HealthReport(tuple(g.figures() for g in groups), self.cpu_percent(),
+                            self.errors())
 
 
 def cdr_header_stamp_ns(data: bytes) -> int | None:

@@ -25,7 +25,9 @@ module owns the publisher and the message layout. A node (the separate ones, or 
 key-values are, as text: ``rate_hz``, ``expected_hz``, ``input_hz`` (of an input), ``count``,
 ``dropped``, ``latency_p50_ms``, ``latency_p95_ms``, ``stage_<name>_p50_ms``,
 ``stage_<name>_p95_ms``, ``queue_<name>`` and ``cpu_percent`` (the process, % of one core); an
-unknown figure is ''. Levels: see ``stereofas_ros.pipeline.health``.
+unknown figure is ''. Once the node survived an unexpected error (``count_error``, from the
+runner), a status ``<node name>: errors`` carries ``errors``, ``errors_recent`` and
+``last_error``. Levels: see ``stereofas_ros.pipeline.health``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ from stereofas_ros.pipeline import Health, HealthReport, HealthRule, StreamFigur
 from stereofas_ros.ros.conversions import ns_to_stamp
 from stereofas_ros.ros.params import Param
 
+ERRORS_STATUS = 'errors'  # the status of the unexpected errors a node survived
 LATENCY_BUDGET_MS = 100.0  # the nodes' default: a frame older than this is late for a viewer
 
 
@@ -86,6 +89,15 @@ def array_from_report(report: HealthReport, node_name: str, hardware_id: str,
     msg.header.stamp = ns_to_stamp(stamp_ns)
     msg.status = [status_from_figures(f, node_name, hardware_id, report.cpu_percent)
                   for f in report.streams]
+    e = report.errors
+    if e.count:  # the unexpected errors the node survived (see ros.runner)
+        msg.status.append(DiagnosticStatus(
+            level=bytes([int(e.level)]), name=f'{node_name}: {ERRORS_STATUS}',
+            message=f'{e.recent} in the last window; last: {e.last}' if e.recent else 'OK',
+            hardware_id=hardware_id,
+            values=[KeyValue(key='errors', value=str(e.count)),
+                    KeyValue(key='errors_recent', value=str(e.recent)),
+                    KeyValue(key='last_error', value=e.last)]))
     return msg
 
 
@@ -127,6 +139,9 @@ class DiagnosticsPublisher:
 
     def remove(self, name: str) -> None:
         self.health.remove(name)
+
+    def count_error(self, text: str) -> None:
+        self.health.count_error(text)
 
     def relative(self, topic: str) -> str:
         """A topic's name relative to the node's namespace when it is inside it (a status

@@ -2,13 +2,16 @@
 
 A node that cannot start (a bad parameter value at start-up, a file it cannot use: a
 :class:`~stereofas_ros.errors.StereofasError` raised while it is built) is one FATAL log line
-and exit code 2, never a traceback."""
+and exit code 2, never a traceback. A running node survives an unexpected exception out of any
+callback (:func:`spin_once_guarded`): one ERROR line with the cause, counted on the node
+(``callback_errors``) and in its /diagnostics (status ``<node>: errors``)."""
 
 from __future__ import annotations
 
 import signal
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.dds import apply_default_dds_profile
@@ -28,6 +31,35 @@ def usage(name: str, summary: str, specs: Sequence[Param]) -> str:
             extra += f' {{{", ".join(p.choices)}}}'
         lines.append(f'  {p.name} = {p.default!r}{extra}\n      {p.description}')
     return '\n'.join(lines)
+
+
+def describe(exc: BaseException) -> str:
+    """One line of an exception: its type and its first line of text."""
+    text = str(exc).splitlines()[0] if str(exc) else ''
+    return f'{type(exc).__name__}: {text}' if text else type(exc).__name__
+
+
+def spin_once_guarded(executor: Any, node: Any, timeout_sec: float = SIGNAL_POLL_S) -> bool:
+    """``executor.spin_once`` that turns an unexpected exception out of a callback into one
+    logged line and a count (the node goes on with the next callback). True if it caught one.
+    Shutdown and Ctrl-C pass through."""
+    from rclpy.executors import ExternalShutdownException
+
+    try:
+        executor.spin_once(timeout_sec=timeout_sec)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        raise
+    except Exception as exc:  # noqa: BLE001 - the one error path of a running node
+        if not executor.context.ok():
+            return False  # the context went down under a callback: shutting down
+        text = describe(exc)
+        node.callback_errors = getattr(node, 'callback_errors', 0) + 1
+        diag = getattr(node, 'diag', None)
+        if diag is not None:
+            diag.count_error(text)
+        node.get_logger().error(f'callback failed (the node goes on): {text}')
+        return True
+    return False
 
 
 def run_node(factory: Callable[[], object], name: str, summary: str, specs: Sequence[Param],
@@ -78,7 +110,7 @@ def run_node(factory: Callable[[], object], name: str, summary: str, specs: Sequ
                     else SingleThreadedExecutor())
         executor.add_node(node)  # type: ignore[arg-type]
         while not requested and executor.context.ok():
-            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+            spin_once_guarded(executor, node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

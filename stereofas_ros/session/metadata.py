@@ -21,7 +21,7 @@ from typing import Any
 import yaml
 
 from stereofas_ros.errors import SessionError
-from stereofas_ros.files import read_text_file
+from stereofas_ros.files import read_text_file, yaml_problem
 
 ID_MAX_LEN = 64
 SHORT_TEXT_MAX_LEN = 256
@@ -178,7 +178,8 @@ class SessionMetadata:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise SessionError(f'expected valid YAML session metadata, got: {exc}') from None
+            raise SessionError('expected valid YAML session metadata, got:'
+                               f' {yaml_problem(exc)}') from None
         return cls.from_dict(data)
 
 
@@ -189,7 +190,8 @@ def load_metadata(path: str | os.PathLike[str]) -> SessionMetadata:
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise SessionError(f'expected valid YAML in {p}, got: {exc}') from None
+        raise SessionError(f'expected valid YAML in {p}, got: {yaml_problem(exc)}'
+                           ) from None
     if isinstance(data, Mapping) and isinstance(data.get('metadata'), Mapping):
         data = data['metadata']
     try:

@@ -15,7 +15,7 @@ import yaml
 
 from stereofas_ros.contract import FILE_MODE, SESSION_YAML
 from stereofas_ros.errors import SessionError
-from stereofas_ros.files import atomic_write_text, read_text_file
+from stereofas_ros.files import atomic_write_text, read_text_file, yaml_problem
 from stereofas_ros.session.metadata import SessionMetadata
 
 SESSION_FORMAT = 1
@@ -90,7 +90,8 @@ def read_session_yaml(path: str | os.PathLike[str]) -> tuple[SessionMetadata, di
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise SessionError(f'expected valid YAML in {p}, got: {exc}') from None
+        raise SessionError(f'expected valid YAML in {p}, got: {yaml_problem(exc)}'
+                           ) from None
     if not isinstance(data, dict) or not isinstance(data.get('metadata'), Mapping):
         raise SessionError(f'expected a mapping with a metadata mapping in {p}, got {data!r}')
     try:

@@ -12,6 +12,7 @@ nodes stay, for graphs spread over hosts.
 
 from __future__ import annotations
 
+import threading
 import time
 from dataclasses import dataclass, replace
 from functools import partial
@@ -157,6 +158,7 @@ class Acquisition(CameraDriver):
         self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
         self.load_reference()
         self.recording: _Recording | None = None
+        self._stop_lock = threading.Lock()  # stop() from a stage thread (a failed write) too
         self.published = {'raw': 0, 'depth': 0, 'aligned': 0}
         self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
                                     ('align', self._align_stage)],
@@ -196,8 +198,7 @@ class Acquisition(CameraDriver):
             try:
                 rec.write(pub.topic_name, msgtype, data)
             except (StereofasError, OSError) as exc:
-                self.get_logger().error(f'write failed on {pub.topic_name}: {exc}',
-                                        throttle_duration_sec=2.0)
+                self._write_failed(pub.topic_name, exc)
 
     def _raw_stage(self, f: _Frame) -> _Frame:
         h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
@@ -264,8 +265,7 @@ class Acquisition(CameraDriver):
             try:
                 rec.write(DIAGNOSTICS_TOPIC, DIAGNOSTICS, data)
             except (StereofasError, OSError) as exc:
-                self.get_logger().error(f'write failed on {DIAGNOSTICS_TOPIC}: {exc}',
-                                        throttle_duration_sec=2.0)
+                self._write_failed(DIAGNOSTICS_TOPIC, exc)
 
     def _on_stage_error(self, stage: str, exc: BaseException) -> None:
         self.get_logger().error(f'{stage}: frame dropped: {exc}', throttle_duration_sec=2.0)
@@ -346,15 +346,21 @@ class Acquisition(CameraDriver):
         rec = _Recording(writer, bag, self.stage_drops())
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
-        rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
+        try:
+            rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
+        except (StereofasError, OSError) as exc:  # nothing half open: the folder goes
+            writer.abort()
+            return False, f'cannot start a session: {exc}'
         self.recording = rec
         return True, f'recording into {writer.folder}'
 
-    def stop(self) -> tuple[bool, str]:
-        rec = self.recording
+    def stop(self, reason: str | None = None) -> tuple[bool, str]:
+        """End the session; ``reason``: why it ended by itself (a write failed), kept in
+        session.yaml as ``stop_reason``."""
+        with self._stop_lock:
+            rec, self.recording = self.recording, None
         if rec is None:
             return False, 'not recording'
-        self.recording = None
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
@@ -363,10 +369,17 @@ class Acquisition(CameraDriver):
                 'first_ns': s.first_ns, 'last_ns': s.last_ns}
             for t, s in stats.items()}
         try:
-            rec.writer.finish(topics)
+            rec.writer.finish(topics, **({'stop_reason': reason} if reason else {}))
         except (StereofasError, OSError) as exc:
             return False, f'session {rec.folder} stopped with an error: {exc}'
         return True, session_summary(rec.folder, topics)
+
+    def _write_failed(self, topic: str, exc: Exception) -> None:
+        """A write failed (a full disk, an I/O error): the session ends there, with what
+        was written kept (``stereofas bag repair`` if the bag could not be closed)."""
+        reason = f'write failed on {topic}: {exc}'
+        ok, msg = self.stop(reason)
+        self.get_logger().error(f'recording stopped: {reason}' + ('' if ok else f'; {msg}'))
 
     def stage_drops(self) -> dict[str, int]:
         """Frames dropped so far before each output group: a frame dropped at the depth

@@ -111,7 +111,9 @@ class SessionRecorder(Node):
         self._discover()
         return True, f'recording into {writer.folder}'
 
-    def stop(self) -> tuple[bool, str]:
+    def stop(self, reason: str | None = None) -> tuple[bool, str]:
+        """End the session; ``reason``: why it ended by itself (a write failed), kept in
+        session.yaml as ``stop_reason``."""
         s = self.session
         if s is None:
             return False, 'not recording'
@@ -131,7 +133,7 @@ class SessionRecorder(Node):
                           'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns}
                       for t in s.bag.topics}
             self._record_pipeline(s.writer)
-            s.writer.finish(topics)
+            s.writer.finish(topics, **({'stop_reason': reason} if reason else {}))
         except (StereofasError, OSError) as exc:
             return False, f'session {s.folder} stopped with an error: {exc}'
         self.last_summary = session_summary(s.folder, topics)
@@ -221,7 +223,10 @@ class SessionRecorder(Node):
         try:
             s.bag.write(topic, self.get_clock().now().nanoseconds, data)
         except (StereofasError, OSError) as exc:
-            self.get_logger().error(f'write failed on {topic}: {exc}', throttle_duration_sec=2.0)
+            # a full disk, an I/O error: the session ends here, what was written is kept
+            reason = f'write failed on {topic}: {exc}'
+            ok, msg = self.stop(reason)
+            self.get_logger().error(f'recording stopped: {reason}' + ('' if ok else f'; {msg}'))
 
     # -- callbacks ------------------------------------------------------------------------
 

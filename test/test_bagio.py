@@ -440,13 +440,36 @@ def _write_mixed(path: Path, chunks_installed: bool, monkeypatch) -> bytes:
     return (path / f'{path.name}.mcap').read_bytes()
 
 
+def _without_crcs(data: bytes) -> tuple[bytes, list[int]]:
+    """The file with its chunk and summary CRCs zeroed (as rosbags writes them), and them."""
+    from stereofas_ros.bag.mcaprecords import MCAP_MAGIC, OP_CHUNK, split_records
+
+    out = bytearray(data)
+    crcs = []
+    records, _ = split_records(memoryview(data)[len(MCAP_MAGIC):])
+    for op, _, body, _ in records:
+        if op == OP_CHUNK:
+            at = len(MCAP_MAGIC) + body + 24  # after start, end, uncompressed size
+            crcs.append(int.from_bytes(out[at:at + 4], 'little'))
+            out[at:at + 4] = bytes(4)
+    crcs.append(int.from_bytes(out[-12:-8], 'little'))
+    out[-12:-8] = bytes(4)
+    return bytes(out), crcs
+
+
 def test_piece_chunks_write_exactly_the_file_rosbags_writes(tmp_path, monkeypatch):
     """mcapchunks keeps messages by reference instead of copying them five times: the MCAP
-    file must not change by a byte (the bag folder name is in the file: both are 'bag')."""
+    file must not change by a byte but for the CRCs it fills in (the bag folder name is in
+    the file: both are 'bag'), and those CRCs are right (the mcap library checks them)."""
     ours = _write_mixed(tmp_path / 'a' / 'bag', True, monkeypatch)
     theirs = _write_mixed(tmp_path / 'b' / 'bag', False, monkeypatch)
     assert len(ours) > 3_000_000
-    assert ours == theirs
+    bare, crcs = _without_crcs(ours)
+    assert bare == _without_crcs(theirs)[0]
+    assert len(crcs) >= 4 and all(crcs)  # every chunk's and the summary's
+    with open(tmp_path / 'a' / 'bag' / 'bag.mcap', 'rb') as f:
+        reader = make_reader(f, validate_crcs=True)
+        assert sum(1 for _ in reader.iter_messages()) == 17
 
 
 def test_piece_chunks_copy_buffers_the_caller_may_reuse(tmp_path):

@@ -4,7 +4,8 @@ Modules: ``typestore`` (types, QoS, hashes), ``writer`` (BagWriter) and ``mcapch
 zero-copy chunks), ``sequence`` (drop counting), ``reader`` (BagPlayback, summaries), ``info``
 (bag info), ``replay`` (clock, topic selection), ``layout`` (find/check a bag, recording
 locks), ``metadata_yaml`` (rosbag2 metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP
-records and summaries through the ``mcap`` library), ``rebuild`` (damaged MCAP -> complete
+records and summaries through the ``mcap`` library), ``mcapverify`` (CRC-checked reading,
+``bag info --verify``), ``rebuild`` (damaged MCAP -> complete
 one), ``sqlite`` (.db3 bags), ``repair`` (repair_bag).
 """
 
@@ -42,6 +43,7 @@ from stereofas_ros.bag.mcaprecords import (
     SchemaInfo,
 )
 from stereofas_ros.bag.mcapsummary import mcap_topic_times
+from stereofas_ros.bag.mcapverify import McapVerification, verify_bag, verify_mcap
 from stereofas_ros.bag.metadata_yaml import (
     METADATA_KEY,
     METADATA_YAML,
@@ -87,6 +89,7 @@ __all__ = [
     'METADATA_KEY',
     'METADATA_YAML',
     'McapScan',
+    'McapVerification',
     'OP_ATTACHMENT',
     'OP_ATTACHMENT_INDEX',
     'OP_CHANNEL',
@@ -131,5 +134,7 @@ __all__ = [
     'sqlite_problem',
     'sqlite_topic_times',
     'topic_entry',
+    'verify_bag',
+    'verify_mcap',
     'write_metadata_yaml',
 ]

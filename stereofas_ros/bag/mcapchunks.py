@@ -6,8 +6,13 @@ the image rates of a session (4 MB a frame when ``stereofas process`` writes the
 aligned topics) those copies are most of the writing process's CPU time. :func:`install`
 replaces, on one writer's storage, the message write and the chunk close by versions that
 keep the chunk as a list of pieces (the serialized messages by reference) and write them to
-the file as they are. The file is byte for byte what rosbags writes (uncompressed chunks);
-everything else (schemas, channels, summary, statistics) is still rosbags' own code.
+the file as they are. The file is what rosbags writes (uncompressed chunks), byte for byte but
+for the CRCs, which rosbags leaves at 0: each chunk's CRC-32 of its records (computed over the
+pieces, one pass) and, after the close (:func:`write_summary_crc`), the footer's CRC of the
+summary section, so that readers (ours, the ``mcap`` library, Foxglove) detect flipped bytes.
+The data section CRC stays 0 ("not computed", as the format allows): it would cost a second
+pass over every byte, and the chunk CRCs already cover every message. Everything else
+(schemas, channels, summary, statistics) is still rosbags' own code.
 
 This patches rosbags' internals (``McapWriter.chunk``, a ``PendingChunk`` dataclass, its
 ``write``/``close_chunk`` and counters), as rosbags 0.11 has them. On another rosbags version,
@@ -18,9 +23,11 @@ own, slower code) and warns once.
 from __future__ import annotations
 
 import dataclasses
+import os
 import struct
 import types
 import warnings
+import zlib
 from collections import defaultdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
@@ -100,10 +107,13 @@ def _close_chunk(self: Any) -> None:
     parts = chunk.bio.parts()
     bio = self.bio
     chunk_start = bio.tell()
-    # chunk record: start, end, uncompressed size, crc (0), compression '' (a u32 0),
-    # compressed size, records
+    crc = 0
+    for part in parts:
+        crc = zlib.crc32(part, crc)
+    # chunk record: start, end, uncompressed size, crc of the records, compression '' (a u32
+    # 0), compressed size, records
     bio.write(_CHUNK_HEAD.pack(0x06, 8 + 8 + 8 + 4 + 4 + 8 + size, chunk.message_start_time,
-                               chunk.message_end_time, size, 0))
+                               chunk.message_end_time, size, crc))
     bio.write(struct.pack('<IQ', 0, size))
     for part in parts:
         bio.write(part)
@@ -135,6 +145,37 @@ class _Record:
 
     def getbuffer(self) -> bytes:
         return self._body
+
+
+_FOOTER_TAIL = struct.Struct('<BQQQI8s')  # op, length, summary start, offsets start, crc, magic
+
+
+def write_summary_crc(path: str | os.PathLike[str]) -> bool:
+    """Fill in the footer's summary CRC of a closed MCAP file (CRC-32 of the summary section
+    up to the footer's crc field); False (nothing changed) if the file has no summary or its
+    end is not a footer."""
+    with open(path, 'r+b') as f:
+        size = f.seek(0, os.SEEK_END)
+        if size < _FOOTER_TAIL.size:
+            return False
+        f.seek(size - _FOOTER_TAIL.size)
+        op, length, summary_start, offsets_start, crc, magic = _FOOTER_TAIL.unpack(
+            f.read(_FOOTER_TAIL.size))
+        crc_at = size - 12  # the u32 crc, then the 8-byte magic
+        if op != 0x02 or length != 20 or magic[1:5] != b'MCAP' or not 0 < summary_start < crc_at:
+            return False
+        f.seek(summary_start)
+        value = 0
+        left = crc_at - summary_start
+        while left:
+            block = f.read(min(left, 1 << 20))
+            if not block:
+                return False
+            value = zlib.crc32(block, value)
+            left -= len(block)
+        f.seek(crc_at)
+        f.write(struct.pack('<I', value))
+    return True
 
 
 def rosbags_supported(rosbags_version: str) -> bool:

@@ -4,7 +4,7 @@ replay streamed in time order with clear errors for damaged files."""
 from __future__ import annotations
 
 import os
-from collections.abc import Collection, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,6 +12,7 @@ from rosbags.interfaces import Connection, QosDurability
 from rosbags.rosbag2 import Reader
 
 from stereofas_ros.bag.layout import check_bag
+from stereofas_ros.bag.mcapverify import McapIndex, read_index, verified_messages
 from stereofas_ros.errors import BagError
 
 
@@ -69,12 +70,17 @@ class BagPlayback:
 
     Opening checks the bag first and raises :class:`BagError` naming the file and the problem
     (truncated MCAP, missing metadata.yaml, not a bag ...). :meth:`messages` streams the
-    serialized messages in time order without loading the bag (rosbags reads one MCAP chunk at
-    a time); reader errors on a corrupt file come out as :class:`BagError` too.
+    serialized messages in time order without loading the bag (one MCAP chunk at a time);
+    reader errors on a corrupt file come out as :class:`BagError` too. Every MCAP chunk's
+    CRC is checked before its messages are handed out: a chunk that fails is skipped, and
+    one line on it goes to :attr:`problems` and to ``on_problem`` (e.g. a node's logger).
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str],
+                 on_problem: Callable[[str], None] | None = None) -> None:
         self.layout = check_bag(path)
+        self.problems: list[str] = []
+        self.on_problem = on_problem
         self.path = self.layout.path
         try:
             self._reader = Reader(self.path)
@@ -86,6 +92,11 @@ class BagPlayback:
         for c in self._reader.connections:
             by_topic.setdefault(c.topic, []).append(c)
         self._conns = by_topic
+        self._indexes: list[McapIndex] | None = None
+        if self.layout.storage == 'mcap':
+            indexes = [read_index(f) for f in self.layout.files]
+            if all(i is not None for i in indexes):
+                self._indexes = [i for i in indexes if i is not None]
         self.topics: dict[str, BagTopic] = {}
         for name, conns in sorted(by_topic.items()):
             latched, depth = _latched(conns)
@@ -122,6 +133,10 @@ class BagPlayback:
         if not conns:
             return
         try:
+            if self._indexes is not None:  # CRC-checked chunks, a bad one skipped
+                yield from verified_messages(self._indexes, set(names), start_ns,
+                                             self._problem)
+                return
             for conn, ts, raw in self._reader.messages(conns, start=start_ns):
                 yield conn.topic, int(ts), raw if isinstance(raw, bytes) else bytes(raw)
         except BagError:
@@ -130,6 +145,13 @@ class BagPlayback:
             where = self.layout.files[0] if len(self.layout.files) == 1 else self.path
             raise BagError(f'{where}: expected readable messages (the file is damaged), got:'
                            f' {type(exc).__name__}: {exc}') from None
+
+    def _problem(self, text: str) -> None:
+        if text in self.problems:  # the same chunk read again (another topic, a rewind)
+            return
+        self.problems.append(text)
+        if self.on_problem is not None:
+            self.on_problem(text)
 
     def close(self) -> None:
         if self._reader.is_open:

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import BinaryIO
 
 import yaml
+from mcap.reader import SeekingReader
 from mcap.records import (
     Attachment,
     AttachmentIndex,
@@ -86,6 +87,7 @@ class _McapRebuilder:
         self.loose = io.BytesIO()
         self.loose_index: dict[int, list[tuple[int, int]]] = {}
         self.loose_times: list[int] = []
+        self.summary_definitions: list[tuple[int, bytes]] = []
 
     # -- output --------------------------------------------------------------------------
 
@@ -194,6 +196,7 @@ class _McapRebuilder:
                 raw = chunk_data(chunk)
             except McapCorrupt as exc:
                 self.scan.notes.append(f'chunk at offset {offset}: {exc}; dropped')
+                self._definitions_from_summary()
                 return
             data = memoryview(raw)
         records, stop = split_records(data)
@@ -233,9 +236,23 @@ class _McapRebuilder:
         self.scan.notes.append(f'chunk at offset {offset} {what}: kept its {kept} complete'
                                ' messages')
 
+    def _definitions_from_summary(self) -> None:
+        """After a dropped chunk (it may have held the schemas and channels: rosbags writes
+        them into the first chunk), the schema and channel records of the file's own summary,
+        where it has a readable one, so that the messages of later chunks keep their
+        channels. Identical repeats of these records are allowed by the format."""
+        defs, self.summary_definitions = self.summary_definitions, []
+        for op, raw in defs:
+            self._add_loose(op, memoryview(raw), memoryview(raw)[FRAME.size:])
+        if defs:
+            self.scan.notes.append(f'{len(defs)} schema and channel records taken from the'
+                                   ' summary')
+
     def run(self, f: BinaryIO, size: int) -> None:
         """Walk the data section of ``f`` (``size`` bytes) and copy what is complete."""
         s = self.scan
+        self.summary_definitions = summary_definitions(f)
+        f.seek(0)
         if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise McapCorrupt('is not an MCAP file (bad magic at the start)')
         head = f.read(FRAME.size)
@@ -379,6 +396,19 @@ class _McapRebuilder:
         footer = record_bytes(Footer(summary_start=summary_start,
                                      summary_offset_start=offsets_start, summary_crc=crc))
         self._write(buf.getvalue() + footer + MCAP_MAGIC)
+
+
+def summary_definitions(f: BinaryIO) -> list[tuple[int, bytes]]:
+    """The schema and channel records of a file's summary, framed (none: no readable
+    summary, e.g. a file cut off by a crash)."""
+    try:
+        summary = SeekingReader(f).get_summary()
+    except Exception:  # noqa: BLE001 - the mcap library raises several types on a bad tail
+        return []
+    if summary is None:
+        return []
+    return [(OP_SCHEMA, record_bytes(x)) for x in summary.schemas.values()] + [
+        (OP_CHANNEL, record_bytes(x)) for x in summary.channels.values()]
 
 
 def rebuild_mcap(src: str | os.PathLike[str], dst: str | os.PathLike[str],

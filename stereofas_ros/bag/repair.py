@@ -24,6 +24,7 @@ from rosbags.rosbag2.storage_mcap import McapReader
 from stereofas_ros.bag.layout import BagLayout, find_bag, mcap_problem, sqlite_problem
 from stereofas_ros.bag.mcaprecords import ChannelInfo, McapCorrupt, McapScan, SchemaInfo
 from stereofas_ros.bag.mcapsummary import mcap_file_scan
+from stereofas_ros.bag.mcapverify import verify_mcap
 from stereofas_ros.bag.metadata_yaml import (
     METADATA_KEY,
     METADATA_YAML,
@@ -182,7 +183,8 @@ def _metadata_agrees(meta: Mapping[str, Any] | None, layout: BagLayout,
 def repair_bag(path: str | os.PathLike[str]) -> RepairReport:
     """Make a bag readable again after a crash; a complete bag is left as it is.
 
-    For each MCAP file without a footer (or with a summary that does not read): rebuild it
+    For each MCAP file without a footer (or with a summary that does not read, or a chunk
+    that fails its CRC: those chunks are dropped, never passed on): rebuild it
     from its complete records (see the module docstring), keep the original as
     ``<name>.mcap.orig``. Then rebuild ``metadata.yaml`` from the files (real per-topic
     counts, start time, duration), keeping the custom data and topic metadata (QoS, type
@@ -243,10 +245,15 @@ def repair_bag(path: str | os.PathLike[str]) -> RepairReport:
         problem = mcap_problem(f)
         if problem is None:
             try:
-                scans.append(_complete_scan(f))
+                scan = _complete_scan(f)
+                check = verify_mcap(f)  # a complete file can still hold flipped bytes
+                if check.chunks_bad:
+                    raise McapCorrupt(f'{check.chunks_bad} of {check.chunks} chunks fail'
+                                      ' their CRC')
+                scans.append(scan)
                 continue
             except McapCorrupt as exc:
-                problem = f'has an unreadable summary ({exc})'
+                problem = f'has an unreadable summary or chunks ({exc})'
         if 'being recorded' in problem:
             raise BagError(f'{f} {problem}; stop the recording before repairing it')
         if 'bad magic' in problem or 'empty' in problem:

@@ -405,6 +405,8 @@ class BagWriter:
             self._closed = True
             try:
                 self._writer.close()
+                for mcap in self._path.glob('*.mcap'):
+                    mcapchunks.write_summary_crc(mcap)
             except (WriterError, OSError) as exc:
                 try:
                     self._writer.abort()

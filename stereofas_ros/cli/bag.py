@@ -6,7 +6,7 @@ import json
 from datetime import datetime, timezone
 from typing import Any
 
-from stereofas_ros.bag import repair_bag
+from stereofas_ros.bag import repair_bag, verify_bag
 from stereofas_ros.contract import SESSION_KEY
 from stereofas_ros.session import bag_session_info
 
@@ -18,6 +18,9 @@ def add_parser(sub) -> None:
                               ' metadata')
     info.add_argument('bag', help='rosbag2 folder, .mcap or .db3 file')
     info.add_argument('--json', action='store_true', help='machine-readable output')
+    info.add_argument('--verify', action='store_true',
+                      help='also read every chunk and check its CRC and the summary CRC'
+                      ' (exit 1 when something fails)')
     info.set_defaults(func=run_info)
     rep = bag_sub.add_parser('repair', help='after a crash, rebuild the MCAP index/summary and'
                              ' metadata.yaml from what was written (the original is kept)')
@@ -87,13 +90,29 @@ def format_info(info: dict[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def format_verification(checks: list[dict[str, Any]]) -> str:
+    lines = ['', 'verify:']
+    for v in checks:
+        crcs = ('no CRCs (written before they were)' if v['chunks_without_crc'] == v['chunks']
+                and v['chunks'] else f'{v["chunks"] - v["chunks_bad"]} of {v["chunks"]} pass')
+        lines.append(f'  {v["path"]}: {v["messages"]} messages checked; chunk CRCs: {crcs};'
+                     f' summary CRC: {v["summary_crc"]}')
+        lines += [f'  problem: {p}' for p in v['problems']]
+    ok = not any(v['problems'] for v in checks)
+    lines.append('  OK' if ok else '  FAILED: the chunks named above are skipped on reading')
+    return '\n'.join(lines)
+
+
 def run_info(args) -> int:
     info = bag_session_info(args.bag)
+    if args.verify:
+        info['verify'] = [v.as_dict() for v in verify_bag(args.bag)]
     if args.json:
         print(json.dumps(info, indent=2, default=str))
     else:
-        print(format_info(info))
-    return 0
+        print(format_info(info) + (format_verification(info['verify']) if args.verify
+                                   else ''))
+    return 1 if args.verify and any(v['problems'] for v in info['verify']) else 0
 
 
 def run_repair(args) -> int:

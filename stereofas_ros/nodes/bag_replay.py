@@ -113,7 +113,7 @@ class BagReplay(Node):
             raise ConfigError('expected the bag parameter (a rosbag2 folder), got none')
         remaps = {self._absolute(k): self._absolute(v)
                   for k, v in parse_remaps(self.p['remap']).items()}
-        self.bag = bag = BagPlayback(self.p['bag'])
+        self.bag = bag = BagPlayback(self.p['bag'], on_problem=self.get_logger().error)
         selection = [s if s in ('', 'all') else self._absolute(s) for s in self.p['topics']]
         topics = select_topics(bag.topics, selection)
         unknown = sorted(set(remaps) - set(bag.topics))

@@ -141,7 +141,10 @@ def export_bag(bag_path: str | os.PathLike[str], out_dir: str | os.PathLike[str]
                               'aligned': 'computed' if recompute else
                               'recorded where the bag has it, else computed',
                               'calibration_source': cal.source,
-                              'params_source': params_source})
+                              'params_source': params_source,
+                              **({'skipped': opened.bag.problems} if opened.bag.problems
+                                 else {})})
+        report.notes += opened.bag.problems  # chunks that failed their CRC, skipped
         written = writer.finish(stopped=False)
         if written is not None:
             report.outputs.append(written)

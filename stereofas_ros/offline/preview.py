@@ -177,6 +177,7 @@ def preview_bag(bag_path: str | os.PathLike[str], out_png: str | os.PathLike[str
             raise StereofasError(f'expected a frame with rgb, ir and depth (or speckle) in'
                                  f' {opened.path}, got none among {seen} frames')
         img = preview_image(result.arrays)
+        report.notes += opened.bag.problems  # chunks that failed their CRC, skipped
         if result.problems:
             report.problems += result.problems
     finally:

@@ -105,7 +105,9 @@ def process_bag(in_bag: str | os.PathLike[str], out_bag: str | os.PathLike[str],
             'frames': report.frames,
             'depth_frames': report.depth_frames,
             'aligned_frames': report.aligned_frames,
+            **({'skipped': opened.bag.problems} if opened.bag.problems else {}),
         })
+        report.notes += opened.bag.problems  # chunks that failed their CRC, skipped
         written = writer.finish(_topics(session, bag), stopped=False)
         if written is not None:
             report.outputs.append(written)

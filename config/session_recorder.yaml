@@ -17,5 +17,6 @@
     calibration.files: ['']
     pipeline.depth_node: speckle_depth
     pipeline.align_node: d2c_aligner
+    outage.periods: 5.0               # silent this many periods (or a new publisher): an outage
     diagnostics.period_s: 1.0
     diagnostics.latency_budget_ms: 100.0

@@ -370,10 +370,20 @@ def test_exact_180_degree_rotations(diag):
 def test_quaternion_is_normalised_on_the_way_in():
     msg = TransformStamped()
     msg.header.frame_id, msg.child_frame_id = 'a', 'b'
-    msg.transform.rotation.z = msg.transform.rotation.w = 3.0  # 90 degrees about z, norm 4.24
+    # 90 degrees about z, its norm 1.0001 (rounding): normalised
+    msg.transform.rotation.z = msg.transform.rotation.w = math.sqrt(0.5) * 1.0001
     ext = extrinsics_from_transform(msg)
     np.testing.assert_allclose(ext.R, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-15)
     assert (ext.parent, ext.child) == ('a', 'b')
+
+
+def test_quaternion_far_from_unit_is_refused_not_normalised():
+    """Issue 14: a quaternion of norm 4.24 is a bug upstream, not rounding."""
+    msg = TransformStamped()
+    msg.transform.rotation.z = msg.transform.rotation.w = 3.0
+    with pytest.raises(CalibrationError, match=r'expected a unit quaternion \(norm 1 \+- '
+                       r'0.001\), got norm 4.24264'):
+        extrinsics_from_transform(msg)
 
 
 @pytest.mark.parametrize('quat', [(0.0, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0),

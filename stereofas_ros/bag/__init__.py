@@ -1,12 +1,12 @@
 """rosbag2 (MCAP) recordings: writer, reader and playback, info, repair.
 
 Modules: ``typestore`` (types, QoS, hashes), ``writer`` (BagWriter) and ``mcapchunks`` (its
-zero-copy chunks), ``sequence`` (drop counting), ``reader`` (BagPlayback, summaries), ``info``
-(bag info), ``replay`` (clock, topic selection), ``layout`` (find/check a bag, recording
-locks), ``metadata_yaml`` (rosbag2 metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP
-records and summaries through the ``mcap`` library), ``mcapverify`` (CRC-checked reading,
-``bag info --verify``), ``rebuild`` (damaged MCAP -> complete
-one), ``sqlite`` (.db3 bags), ``repair`` (repair_bag).
+zero-copy chunks and CRCs), ``sequence`` (drop counting), ``outages`` (gaps of a stream),
+``reader`` (BagPlayback, summaries), ``info`` (bag info), ``replay`` (clock, topic
+selection), ``layout`` (find/check a bag, recording locks), ``metadata_yaml`` (rosbag2
+metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP records and summaries through the
+``mcap`` library), ``mcapverify`` (CRC-checked reading, ``bag info --verify``), ``rebuild``
+(damaged MCAP -> complete one), ``sqlite`` (.db3 bags), ``repair`` (repair_bag).
 """
 
 from stereofas_ros.bag.info import bag_info, rate_hz
@@ -54,6 +54,7 @@ from stereofas_ros.bag.metadata_yaml import (
     topic_entry,
     write_metadata_yaml,
 )
+from stereofas_ros.bag.outages import OUTAGE_PERIODS, Outage, OutageTracker
 from stereofas_ros.bag.reader import BagPlayback, BagTopic, read_bag_summary
 from stereofas_ros.bag.rebuild import CHUNK_TARGET_BYTES, rebuild_mcap
 from stereofas_ros.bag.repair import RepairReport, repair_bag
@@ -105,6 +106,9 @@ __all__ = [
     'OP_SCHEMA',
     'OP_STATISTICS',
     'OP_SUMMARY_OFFSET',
+    'OUTAGE_PERIODS',
+    'Outage',
+    'OutageTracker',
     'ROSBAG2_METADATA_NAME',
     'RepairReport',
     'ReplayClock',

@@ -143,16 +143,28 @@ def matrix_from_quaternion(q: np.ndarray) -> np.ndarray:
     ])
 
 
+QUATERNION_NORM_TOLERANCE = 1e-3
+"""How far a received quaternion's norm may be from 1 (float32 round trips, printed digits)
+before it is refused: a larger error is a bug upstream, not rounding, and normalising it
+silently would hide it."""
+
+
 def extrinsics_from_transform(msg: Any) -> Extrinsics:
     """A validated :class:`Extrinsics` from anything shaped like a TransformStamped (an rclpy
     or a rosbags message): parent = header.frame_id, child = child_frame_id, metres.
 
-    The quaternion is normalised; raises :class:`CalibrationError` if it is zero or not finite.
+    A quaternion whose norm is within :data:`QUATERNION_NORM_TOLERANCE` of 1 is normalised;
+    raises :class:`CalibrationError` if it is further from a unit quaternion (or zero, or not
+    finite).
     """
     r, tr = msg.transform.rotation, msg.transform.translation
     q = np.array([r.x, r.y, r.z, r.w], dtype=np.float64)
     norm = float(np.linalg.norm(q))
     if not (math.isfinite(norm) and norm > 1e-12):
         raise CalibrationError(f'expected a finite non-zero quaternion, got {q.tolist()}')
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise CalibrationError(f'expected a unit quaternion (norm 1 +- '
+                               f'{QUATERNION_NORM_TOLERANCE:g}), got norm {norm:.6g} for'
+                               f' {q.tolist()}')
     return Extrinsics.create(matrix_from_quaternion(q), [tr.x, tr.y, tr.z],
                              parent=msg.header.frame_id, child=msg.child_frame_id)

@@ -8,7 +8,7 @@ from typing import Any
 
 from stereofas_ros.bag import repair_bag, verify_bag
 from stereofas_ros.contract import SESSION_KEY
-from stereofas_ros.session import bag_session_info
+from stereofas_ros.session import bag_session_info, complete_session_yaml
 
 
 def add_parser(sub) -> None:
@@ -23,7 +23,8 @@ def add_parser(sub) -> None:
                       ' (exit 1 when something fails)')
     info.set_defaults(func=run_info)
     rep = bag_sub.add_parser('repair', help='after a crash, rebuild the MCAP index/summary and'
-                             ' metadata.yaml from what was written (the original is kept)')
+                             ' metadata.yaml from what was written (the original is kept),'
+                             ' drop chunks that fail their CRC, and complete session.yaml')
     rep.add_argument('bag', help='rosbag2 folder, .mcap or .db3 file')
     rep.add_argument('--json', action='store_true', help='machine-readable output')
     rep.set_defaults(func=run_repair)
@@ -117,6 +118,7 @@ def run_info(args) -> int:
 
 def run_repair(args) -> int:
     report = repair_bag(args.bag)
+    session_yaml = complete_session_yaml(report.path)
     if args.json:
         print(json.dumps({
             'path': str(report.path), 'action': report.action, 'storage': report.storage,
@@ -124,7 +126,10 @@ def run_repair(args) -> int:
             'start_ns': report.start_ns, 'end_ns': report.end_ns,
             'rebuilt': [str(p) for p in report.rebuilt],
             'backups': [str(p) for p in report.backups], 'notes': list(report.notes),
+            'session_yaml_completed': str(session_yaml) if session_yaml else None,
         }, indent=2))
     else:
         print(report.summary())
+        if session_yaml is not None:
+            print(f'{session_yaml}: completed (stopped, topics) from the repaired bag')
     return 0

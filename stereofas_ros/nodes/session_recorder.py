@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from stereofas_ros.bag import BagWriter, SequenceTracker
+from stereofas_ros.bag import OUTAGE_PERIODS, BagWriter, OutageTracker, SequenceTracker
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.contract import (
     CAMERA_INFO,
@@ -51,6 +51,9 @@ SPECS = [
           read_only=True),
     Param('pipeline.align_node', 'd2c_aligner', 'the alignment node whose stage parameters'
           ' session.yaml records (empty: none)', read_only=True),
+    Param('outage.periods', float(OUTAGE_PERIODS), 'a topic silent for more than this many'
+          ' of its periods (or whose publisher restarted) is an outage, kept in session.yaml',
+          read_only=True, range=(2.0, 1000.0)),
     *qos_params('qos', 'best_effort', depth=10),
     *diagnostics_params(),
 ]
@@ -65,11 +68,12 @@ def _msg_class(type_name: str):
 class _Session:
     """One recording: its SessionWriter (folder, bag, session.yaml) and drop tracking."""
 
-    def __init__(self, writer: SessionWriter, bag: BagWriter) -> None:
+    def __init__(self, writer: SessionWriter, bag: BagWriter, outage_periods: float) -> None:
         self.writer = writer
         self.folder = writer.folder
         self.bag = bag
         self.seq = SequenceTracker()
+        self.outages = OutageTracker(outage_periods)
         self.subscriptions: dict[str, Any] = {}
 
 
@@ -107,7 +111,7 @@ class SessionRecorder(Node):
             writer, bag = open_session(self.p, self._record_pipeline)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        self.session = _Session(writer, bag)
+        self.session = _Session(writer, bag, self.p['outage.periods'])
         self._discover()
         return True, f'recording into {writer.folder}'
 
@@ -125,15 +129,19 @@ class SessionRecorder(Node):
         self.diag_rx = {}
         stats = s.bag.stats
         drops = s.seq.summary()
+        gaps = s.outages.summary()
+        no_gap = {'outages': 0, 'missed': 0, 'outage_s': 0.0}
         try:
             s.bag.close()
             topics: dict[str, dict[str, Any]] = {t: {
                 'type': s.bag.topics[t], 'count': stats[t].count,
                           'dropped': drops.get(t, {}).get('dropped', 0),
-                          'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns}
+                          'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns,
+                          **gaps.get(t, no_gap)}
                       for t in s.bag.topics}
             self._record_pipeline(s.writer)
-            s.writer.finish(topics, **({'stop_reason': reason} if reason else {}))
+            s.writer.finish(topics, **({'stop_reason': reason} if reason else {}),
+                            outages=[o.as_dict() for o in s.outages.outages])
         except (StereofasError, OSError) as exc:
             return False, f'session {s.folder} stopped with an error: {exc}'
         self.last_summary = session_summary(s.folder, topics)
@@ -217,11 +225,16 @@ class SessionRecorder(Node):
         key = bytes(gid['data']) if isinstance(gid, dict) and 'data' in gid else gid
         s.seq.observe(topic, key if key is not None else 'unknown',
                       info.get('publication_sequence_number'))
+        now_ns = self.get_clock().now().nanoseconds
+        gap = s.outages.observe(topic, now_ns, key)
+        if gap is not None:  # a gap is data: logged, and kept in session.yaml at the stop
+            self.get_logger().warning(f'outage on {topic}: {gap.seconds:.2f} s ({gap.cause}),'
+                                      f' about {gap.missed} messages missing')
         rx = self.diag_rx.get(topic)
         if rx is not None:
             rx[0].tick(cdr_header_stamp_ns(data) if rx[1] else None)
         try:
-            s.bag.write(topic, self.get_clock().now().nanoseconds, data)
+            s.bag.write(topic, now_ns, data)
         except (StereofasError, OSError) as exc:
             # a full disk, an I/O error: the session ends here, what was written is kept
             reason = f'write failed on {topic}: {exc}'

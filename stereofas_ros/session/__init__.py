@@ -4,6 +4,7 @@ the SessionWriter that owns them."""
 from stereofas_ros.session.bag_session import (
     SessionInfo,
     bag_session_info,
+    complete_session_yaml,
     session_folder,
     session_of,
 )
@@ -47,6 +48,7 @@ __all__ = [
     'SessionMetadata',
     'SessionWriter',
     'bag_session_info',
+    'complete_session_yaml',
     'copy_calibration',
     'create_session_dir',
     'load_metadata',

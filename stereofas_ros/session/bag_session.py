@@ -1,12 +1,14 @@
 """A bag's session: the session folder of a recording (session.yaml, calibration/ beside the
 bag folder) and its metadata, from the bag's custom data (``stereofas.session``) or that
 session.yaml — for the offline tools (:func:`session_of`) and ``stereofas bag info``
-(:func:`bag_session_info`)."""
+(:func:`bag_session_info`), and the session.yaml completed after a repair
+(:func:`complete_session_yaml`)."""
 
 from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from stereofas_ros.bag import BagPlayback, bag_info
 from stereofas_ros.contract import CALIBRATION_DIR, SESSION_KEY, SESSION_YAML
 from stereofas_ros.errors import SessionError
 from stereofas_ros.session.metadata import SessionMetadata
-from stereofas_ros.session.session_file import read_session_yaml
+from stereofas_ros.session.session_file import read_session_yaml, write_session_yaml
 
 
 def session_folder(bag_path: str | os.PathLike[str]) -> Path | None:
@@ -101,3 +103,32 @@ def bag_session_info(path: str | os.PathLike[str]) -> dict[str, Any]:
                 if key in extra:
                     info[f'session_{key}'] = str(extra[key])
     return info
+
+
+def complete_session_yaml(bag_path: str | os.PathLike[str]) -> Path | None:
+    """After ``bag repair``: fill in what a crash left out of the session.yaml beside the bag
+    — ``stopped`` (the last message's time), ``topics`` (type, count, first/last, from the
+    repaired bag; the recorded drops kept where known) and ``stop_reason`` — when it still
+    says ``stopped: null``. Returns the file written, or None (no session.yaml, or it was
+    complete)."""
+    folder = session_folder(bag_path)
+    if folder is None or not (folder / SESSION_YAML).is_file():
+        return None
+    meta, extra = read_session_yaml(folder)
+    if extra.get('stopped') is not None:
+        return None
+    info = bag_info(bag_path)
+    old = extra.get('topics') if isinstance(extra.get('topics'), dict) else {}
+    topics = {}
+    for name, t in info['topics'].items():
+        prev = old.get(name) if isinstance(old.get(name), dict) else {}
+        topics[name] = {'type': t['type'], 'count': t['count'],
+                        'dropped': prev.get('dropped'), 'first_ns': t['first_ns'],
+                        'last_ns': t['last_ns']}
+    end = info['end_ns']
+    extra['stopped'] = (datetime.fromtimestamp(end / 1e9, tz=timezone.utc)
+                        if end is not None else None)
+    extra['topics'] = topics
+    extra.setdefault('stop_reason', 'the recording did not finish (crash or power loss);'
+                     ' completed by stereofas bag repair from the bag')
+    return write_session_yaml(folder, meta, extra)

@@ -191,3 +191,20 @@ def test_unexpected_exception_is_survived_counted_and_in_diagnostics(graph, monk
     assert values['errors'] == str(errors + 1)
     assert values['last_error'] == 'ValueError: injected fault'
     assert status.level == b'\x01'
+
+
+def test_unnormalised_quaternion_is_refused_and_the_old_extrinsics_kept(graph):
+    from stereofas_ros.ros.conversions import transform_from_extrinsics
+
+    fake, aligner, out = graph
+    before = aligner.extrinsics
+    bad = transform_from_extrinsics(fake.rig.T_rgb_from_ir)
+    r = bad.transform.rotation
+    r.x, r.y, r.z, r.w = r.x * 3, r.y * 3, r.z * 3, r.w * 3  # norm 3: not normalised silently
+    fake.ext_pub.publish(bad)
+    time.sleep(0.5)
+    assert aligner.extrinsics is before
+    base = T0 + 400 * 1_000_000_000
+    fake.publish(0, base)
+    assert wait_until(lambda: base in out.stamps(ALIGNED), timeout=15.0)
+    fake.publish_extrinsics()  # the good one again (latched for later tests)

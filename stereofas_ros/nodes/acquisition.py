@@ -66,6 +66,7 @@ from stereofas_ros.ros.recording import (
     RECORDING_SPECS,
     open_session,
     session_summary,
+    stop_section,
 )
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
@@ -369,7 +370,7 @@ class Acquisition(CameraDriver):
                 'first_ns': s.first_ns, 'last_ns': s.last_ns}
             for t, s in stats.items()}
         try:
-            rec.writer.finish(topics, **({'stop_reason': reason} if reason else {}))
+            rec.writer.finish(topics, **stop_section(reason))
         except (StereofasError, OSError) as exc:
             return False, f'session {rec.folder} stopped with an error: {exc}'
         return True, session_summary(rec.folder, topics)

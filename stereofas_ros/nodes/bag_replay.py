@@ -113,7 +113,7 @@ class BagReplay(Node):
             raise ConfigError('expected the bag parameter (a rosbag2 folder), got none')
         remaps = {self._absolute(k): self._absolute(v)
                   for k, v in parse_remaps(self.p['remap']).items()}
-        self.bag = bag = BagPlayback(self.p['bag'], on_problem=self.get_logger().error)
+        self.bag = bag = BagPlayback(self.p['bag'], on_problem=self._log_problem)
         selection = [s if s in ('', 'all') else self._absolute(s) for s in self.p['topics']]
         topics = select_topics(bag.topics, selection)
         unknown = sorted(set(remaps) - set(bag.topics))
@@ -213,7 +213,12 @@ class BagReplay(Node):
                 self.exit_code = 1
                 self.get_logger().error(f'replay stopped: {type(exc).__name__}: {exc}')
         finally:
+            if self.bag.problems:  # chunks that failed their CRC were skipped (logged)
+                self.exit_code = 1
             self._finish(time.monotonic() - wall0)
+
+    def _log_problem(self, text: str) -> None:
+        self.get_logger().error(text)
 
     def _finish(self, wall_s: float) -> None:
         if not self._stopping():

@@ -37,6 +37,7 @@ from stereofas_ros.ros.recording import (
     open_session,
     session_metadata,
     session_summary,
+    stop_section,
 )
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.session import SessionMetadata, SessionWriter
@@ -140,7 +141,7 @@ class SessionRecorder(Node):
                           **gaps.get(t, no_gap)}
                       for t in s.bag.topics}
             self._record_pipeline(s.writer)
-            s.writer.finish(topics, **({'stop_reason': reason} if reason else {}),
+            s.writer.finish(topics, **stop_section(reason),
                             outages=[o.as_dict() for o in s.outages.outages])
         except (StereofasError, OSError) as exc:
             return False, f'session {s.folder} stopped with an error: {exc}'

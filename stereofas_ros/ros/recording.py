@@ -77,6 +77,11 @@ def session_summary(folder: Path, topics: Mapping[str, Mapping[str, Any]]) -> st
     return f'recorded {total} messages into {folder}\n' + '\n'.join(lines)
 
 
+def stop_section(reason: str | None) -> dict[str, Any]:
+    """The session.yaml section of a recording that ended by itself (a write failed)."""
+    return {'stop_reason': reason} if reason else {}
+
+
 def open_session(p: Mapping[str, Any],
                  pipeline: Callable[[SessionWriter], Any] | None = None
                  ) -> tuple[SessionWriter, BagWriter]:

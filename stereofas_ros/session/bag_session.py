@@ -118,10 +118,12 @@ def complete_session_yaml(bag_path: str | os.PathLike[str]) -> Path | None:
     if extra.get('stopped') is not None:
         return None
     info = bag_info(bag_path)
-    old = extra.get('topics') if isinstance(extra.get('topics'), dict) else {}
+    recorded = extra.get('topics')
+    old: dict[str, Any] = recorded if isinstance(recorded, dict) else {}
     topics = {}
     for name, t in info['topics'].items():
-        prev = old.get(name) if isinstance(old.get(name), dict) else {}
+        entry = old.get(name)
+        prev: dict[str, Any] = entry if isinstance(entry, dict) else {}
         topics[name] = {'type': t['type'], 'count': t['count'],
                         'dropped': prev.get('dropped'), 'first_ns': t['first_ns'],
                         'last_ns': t['last_ns']}

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
@@ -27,7 +28,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
-from stereofas_ros.bag import BagWriter
+from stereofas_ros.bag import BagWriter, QueuedBagWriter
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
@@ -102,20 +103,21 @@ class _Frame:
 
 
 class _Recording:
-    """The session being recorded in this process: the bytes published, as they are."""
+    """The session being recorded in this process: the bytes published, as they are, written
+    by the bag's own thread (a stage never waits for the file)."""
 
-    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int]) -> None:
+    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int],
+                 on_error: Callable[[str, BaseException], None]) -> None:
         self.writer = writer
         self.bag = bag
+        self.queue = QueuedBagWriter(bag, on_error)
         self.folder = writer.folder
         self.drops_at_start = drops  # the stages' drop counts when the session started
 
     def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
-        if topic not in self.bag.topics:
-            qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
-                   else bag_qos('reliable'))
-            self.bag.add_topic(topic, msgtype, (qos,))
-        self.bag.write(topic, time.time_ns(), data)
+        qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
+               else bag_qos('reliable'))
+        self.queue.put(topic, msgtype, data, time.time_ns(), (qos,))
 
 
 def _output_group(topic: str) -> str:
@@ -198,8 +200,13 @@ class Acquisition(CameraDriver):
         if rec is not None:
             try:
                 rec.write(pub.topic_name, msgtype, data)
-            except (StereofasError, OSError) as exc:
-                self._write_failed(pub.topic_name, exc)
+            except StereofasError as exc:  # stopped under us: the session is complete
+                self.get_logger().debug(f'not recorded on {pub.topic_name}: {exc}')
+
+    def _on_write_error(self, topic: str, exc: BaseException) -> None:
+        """A write failed in the bag's thread (a full disk, an I/O error): the session ends,
+        from a thread of its own (stopping waits for the bag's thread)."""
+        threading.Thread(target=self._write_failed, args=(topic, exc), daemon=True).start()
 
     def _raw_stage(self, f: _Frame) -> _Frame:
         h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
@@ -265,8 +272,8 @@ class Acquisition(CameraDriver):
         if rec is not None:
             try:
                 rec.write(DIAGNOSTICS_TOPIC, DIAGNOSTICS, data)
-            except (StereofasError, OSError) as exc:
-                self._write_failed(DIAGNOSTICS_TOPIC, exc)
+            except StereofasError as exc:  # stopped under us: the session is complete
+                self.get_logger().debug(f'not recorded on {DIAGNOSTICS_TOPIC}: {exc}')
 
     def _on_stage_error(self, stage: str, exc: BaseException) -> None:
         self.get_logger().error(f'{stage}: frame dropped: {exc}', throttle_duration_sec=2.0)
@@ -344,12 +351,13 @@ class Acquisition(CameraDriver):
                 self.pipeline_params(), f'the acquisition node {self.get_fully_qualified_name()}'))
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = _Recording(writer, bag, self.stage_drops())
+        rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
         try:
             rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
         except (StereofasError, OSError) as exc:  # nothing half open: the folder goes
+            rec.queue.close()
             writer.abort()
             return False, f'cannot start a session: {exc}'
         self.recording = rec
@@ -362,6 +370,7 @@ class Acquisition(CameraDriver):
             rec, self.recording = self.recording, None
         if rec is None:
             return False, 'not recording'
+        rec.queue.close()  # everything the stages handed over is in the bag
         stats = rec.bag.stats
         now = self.stage_drops()
         dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
@@ -375,12 +384,17 @@ class Acquisition(CameraDriver):
             return False, f'session {rec.folder} stopped with an error: {exc}'
         return True, session_summary(rec.folder, topics)
 
-    def _write_failed(self, topic: str, exc: Exception) -> None:
-        """A write failed (a full disk, an I/O error): the session ends there, with what
-        was written kept (``stereofas bag repair`` if the bag could not be closed)."""
+    def _write_failed(self, topic: str, exc: BaseException) -> None:
+        """The session ends at a failed write, with what was written kept (``stereofas bag
+        repair`` if the bag could not be closed); later failures of the same session are
+        the same event."""
+        if self.recording is None:
+            return
         reason = f'write failed on {topic}: {exc}'
         ok, msg = self.stop(reason)
-        self.get_logger().error(f'recording stopped: {reason}' + ('' if ok else f'; {msg}'))
+        if ok or msg != 'not recording':
+            self.get_logger().error(f'recording stopped: {reason}'
+                                    + ('' if ok else f'; {msg}'))
 
     def stage_drops(self) -> dict[str, int]:
         """Frames dropped so far before each output group: a frame dropped at the depth

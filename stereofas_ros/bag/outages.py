@@ -40,10 +40,20 @@ class Outage:
 
 
 @dataclass
+class _Publisher:
+    last_ns: int
+    intervals: deque[int] = field(default_factory=lambda: deque(maxlen=_INTERVALS))
+
+    @property
+    def period_ns(self) -> float | None:
+        return median(self.intervals) if len(self.intervals) >= 3 else None
+
+
+@dataclass
 class _Stream:
     last_ns: int | None = None
-    publisher: Hashable = None
-    intervals: deque[int] = field(default_factory=lambda: deque(maxlen=_INTERVALS))
+    last_publisher: Hashable = None
+    publishers: dict[Hashable, _Publisher] = field(default_factory=dict)
     outages: int = 0
     missed: int = 0
     seconds: float = 0.0
@@ -51,7 +61,12 @@ class _Stream:
 
 class OutageTracker:
     """Per topic, from the receive time (and publisher) of every message: the outages.
-    Not thread-safe (one recorder callback at a time)."""
+
+    The period is each publisher's own (median of its last intervals), so that a topic with
+    several publishers (``/diagnostics``) is judged by each one's rate; a gap is the time
+    since the topic's last message, judged by the period of the publisher that sent it (the
+    one expected to go on). A gap after which another publisher goes on is a publisher
+    restart. Not thread-safe (one recorder callback at a time)."""
 
     def __init__(self, periods: float = OUTAGE_PERIODS, min_gap_s: float = MIN_OUTAGE_S
                  ) -> None:
@@ -64,28 +79,28 @@ class OutageTracker:
         """One message of ``topic`` received at ``t_ns`` from ``publisher`` (a key, e.g. the
         publisher gid; None: unknown). Returns the outage that it ends, if any."""
         s = self._streams.setdefault(topic, _Stream())
-        last, s.last_ns = s.last_ns, t_ns
-        restarted = (s.publisher is not None and publisher is not None
-                     and publisher != s.publisher)
-        s.publisher = publisher if publisher is not None else s.publisher
-        if last is None:
-            return None
-        gap = t_ns - last
-        period = median(s.intervals) if len(s.intervals) >= 3 else None
-        silent = (period is not None and period > 0 and gap > self.periods * period
-                  and gap >= self.min_gap_ns)
-        if not silent and not restarted:
-            if gap > 0:
-                s.intervals.append(gap)
-            return None
-        missed = max(0, round(gap / period) - 1) if period else 0
-        outage = Outage(topic, last, t_ns, missed, 'publisher restart' if restarted
-                        else 'silent')
-        s.outages += 1
-        s.missed += missed
-        s.seconds += outage.seconds
-        if len(self.outages) < MAX_KEPT:
-            self.outages.append(outage)
+        last, expected = s.last_ns, s.publishers.get(s.last_publisher)
+        outage = None
+        if last is not None and expected is not None:
+            gap = t_ns - last
+            period = expected.period_ns
+            if period and gap > self.periods * period and gap >= self.min_gap_ns:
+                restarted = publisher != s.last_publisher
+                outage = Outage(topic, last, t_ns, max(0, round(gap / period) - 1),
+                                'publisher restart' if restarted else 'silent')
+                s.outages += 1
+                s.missed += outage.missed
+                s.seconds += outage.seconds
+                if len(self.outages) < MAX_KEPT:
+                    self.outages.append(outage)
+        pub = s.publishers.get(publisher)
+        if pub is None:
+            s.publishers[publisher] = _Publisher(t_ns)
+        else:
+            if t_ns > pub.last_ns and not (outage and outage.cause == 'silent'):
+                pub.intervals.append(t_ns - pub.last_ns)
+            pub.last_ns = t_ns
+        s.last_ns, s.last_publisher = t_ns, publisher
         return outage
 
     def summary(self) -> dict[str, dict[str, Any]]:

@@ -43,8 +43,8 @@ CASES = [
     ('jitter x3', [i * 33.3 + (60 if i == 30 else 0) for i in range(60)], None, []),
     ('2 s silent', [i * 33.3 for i in range(30)] + [3000 + i * 33.3 for i in range(30)], None,
      [('silent', 60)]),
-    ('publisher restart', [i * 33.3 for i in range(60)],
-     ['a'] * 30 + ['b'] * 30, [('publisher restart', 0)]),
+    ('new publisher, no gap', [i * 33.3 for i in range(60)], ['a'] * 30 + ['b'] * 30, []),
+    ('two publishers at 1 Hz', [i * 500 + (i % 2) for i in range(20)], ['a', 'b'] * 10, []),
     ('restart after 1 s', [i * 33.3 for i in range(30)] + [2000 + i * 33.3 for i in range(30)],
      ['a'] * 30 + ['b'] * 30, [('publisher restart', 30)]),
     ('slow 1 Hz topic, 3 s gap', [0, 1000, 2000, 3000, 6000], None, []),
@@ -85,6 +85,7 @@ def test_recorder_marks_a_silent_stream_and_a_publisher_restart(ros_context, spi
     first.destroy_publisher(pub)  # the driver restarts: a new publisher
     pub2 = first.create_publisher(Image, 'rgb/image_raw', qos)
     assert wait_until(lambda: pub2.get_subscription_count() > 0, 10.0)
+    time.sleep(0.5)  # the restart took a while: an outage
     burst(pub2)
     assert wait_until(lambda: rec.session.bag.counts.get('/camera/rgb/image_raw', 0) >= 45,
                       10.0)

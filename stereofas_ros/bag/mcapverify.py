@@ -72,6 +72,10 @@ def load_chunk(f: BinaryIO, ci: ChunkIndex) -> tuple[bytes, int]:
     """The records of the chunk ``ci`` points at, decompressed and CRC-checked (by the
     library), and its CRC (0: none written); :class:`McapCorrupt` when they do not check
     out."""
+    size = os.fstat(f.fileno()).st_size
+    if ci.chunk_start_offset + ci.chunk_length > size:  # a damaged index: never allocated
+        raise McapCorrupt(f'expected a chunk within the file ({size} bytes), got'
+                          f' {ci.chunk_length} bytes at {ci.chunk_start_offset}')
     f.seek(ci.chunk_start_offset)
     raw = f.read(ci.chunk_length)
     if len(raw) != ci.chunk_length or len(raw) < FRAME.size:

@@ -131,3 +131,18 @@ def test_chunk_size_field_refused_before_allocation():
                uncompressed_crc=0)
     with pytest.raises(McapCorrupt, match='expected an uncompressed size of at most'):
         chunk_data(chunk)
+
+
+def test_chunk_index_beyond_the_file_is_refused_before_reading(tmp_path):
+    from mcap.records import ChunkIndex
+
+    from stereofas_ros.bag.mcapverify import load_chunk
+
+    p = tmp_path / 'x.mcap'
+    p.write_bytes(bytes(100))
+    ci = ChunkIndex(message_start_time=0, message_end_time=0, chunk_start_offset=50,
+                    chunk_length=2**62, message_index_offsets={}, message_index_length=0,
+                    compression='', compressed_size=0, uncompressed_size=0)
+    with open(p, 'rb') as f, pytest.raises(McapCorrupt, match='expected a chunk within the'
+                                           ' file'):
+        load_chunk(f, ci)

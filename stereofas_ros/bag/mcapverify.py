@@ -53,8 +53,9 @@ def read_index(path: Path) -> McapIndex | None:
     """The chunk index and channels of a complete MCAP file; None when it has no summary or
     no chunk index (an unchunked or cut-off file: read it another way)."""
     try:
-        with open(path, 'rb') as f:
-            summary = SeekingReader(f).get_summary()
+        with open(path, 'rb') as f:  # no record longer than the file is ever allocated
+            size = os.fstat(f.fileno()).st_size
+            summary = SeekingReader(f, record_size_limit=size).get_summary()
     except (McapError, OSError, ValueError, struct.error, EOFError):
         return None
     if summary is None or not summary.chunk_indexes:

@@ -402,7 +402,8 @@ def summary_definitions(f: BinaryIO) -> list[tuple[int, bytes]]:
     """The schema and channel records of a file's summary, framed (none: no readable
     summary, e.g. a file cut off by a crash)."""
     try:
-        summary = SeekingReader(f).get_summary()
+        size = os.fstat(f.fileno()).st_size  # no record longer than the file is allocated
+        summary = SeekingReader(f, record_size_limit=size).get_summary()
     except Exception:  # noqa: BLE001 - the mcap library raises several types on a bad tail
         return []
     if summary is None:

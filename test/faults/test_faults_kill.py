@@ -1,6 +1,7 @@
 """Fault injection, kill -9: the real executables (camera_driver -> speckle_depth) as
 processes; SIGKILL one of them and start it again: depth flows again at a subscriber, and the
-seconds without depth are measured (the README's figure)."""
+capture time without depth (the largest gap between the stamps of the depth frames received)
+is measured (the README's figure)."""
 
 from __future__ import annotations
 
@@ -30,9 +31,10 @@ def _env(tmp: Path) -> dict[str, str]:
 
 def test_kill_9_of_each_node_then_the_graph_recovers(ros_context, spinner, tmp_path):
     probe = spinner.add(Node('kill_probe', context=ros_context))
-    got: list[float] = []
+    got: list[float] = []  # capture stamps (s) of the depth frames received
     probe.create_subscription(Image, '/camera/depth/image_raw',
-                              lambda _m: got.append(time.monotonic()),
+                              lambda m: got.append(m.header.stamp.sec
+                                                   + m.header.stamp.nanosec * 1e-9),
                               QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE))
     env = _env(tmp_path)
     procs = {'camera_driver': NodeProcess('camera_driver', DRIVER, env=env,
@@ -44,21 +46,20 @@ def test_kill_9_of_each_node_then_the_graph_recovers(ros_context, spinner, tmp_p
         assert wait_until(lambda: len(got) >= 3, timeout=40.0), (
             (tmp_path / 'depth.log').read_text()[-2000:])
         for name, params in (('speckle_depth', DEPTH), ('camera_driver', DRIVER)):
-            last = got[-1]
+            before = len(got) - 1
             os.kill(procs[name].proc.pid, signal.SIGKILL)
             procs[name].proc.wait(10)
             assert procs[name].proc.returncode == -signal.SIGKILL
-            killed = time.monotonic()
             n = len(got)
             time.sleep(0.5)
             procs[name] = NodeProcess(name, params, env=env, log=tmp_path / f'{name}2.log')
             assert wait_until(lambda n=n: len(got) >= n + 3, timeout=40.0), name
-            first_after = next(t for t in got[n:] if t > killed)
-            lost[name] = first_after - last
+            stamps = got[before:]
+            lost[name] = max(b - a for a, b in zip(stamps, stamps[1:], strict=False))
             assert all(p.running() for p in procs.values())
     finally:
         for p in procs.values():
             p.stop()
-    print(f'\nkill -9, seconds without depth at a subscriber (incl. a 0.5 s wait and the'
-          f' restart): {lost}')
+    print(f'\nkill -9, capture seconds without depth at a subscriber (incl. a 0.5 s wait and'
+          f' the restart): {lost}')
     assert all(v < 40.0 for v in lost.values())

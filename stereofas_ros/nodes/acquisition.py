@@ -161,7 +161,7 @@ class Acquisition(CameraDriver):
         self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
         self.load_reference()
         self.recording: _Recording | None = None
-        self._stop_lock = threading.Lock()  # stop() from a stage thread (a failed write) too
+        self._stop_lock = threading.Lock()  # stop() also from a failed write's thread
         self.published = {'raw': 0, 'depth': 0, 'aligned': 0}
         self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
                                     ('align', self._align_stage)],

@@ -53,8 +53,8 @@ SPECS = [
     Param('pipeline.align_node', 'd2c_aligner', 'the alignment node whose stage parameters'
           ' session.yaml records (empty: none)', read_only=True),
     Param('outage.periods', float(OUTAGE_PERIODS), 'a topic silent for more than this many'
-          ' of its periods (or whose publisher restarted) is an outage, kept in session.yaml',
-          read_only=True, range=(2.0, 1000.0)),
+          " of its publisher's periods is an outage (a publisher restart when another one goes"
+          ' on), kept in session.yaml', read_only=True, range=(2.0, 1000.0)),
     *qos_params('qos', 'best_effort', depth=10),
     *diagnostics_params(),
 ]

@@ -188,3 +188,26 @@ def test_recorder_stops_on_a_full_disk_and_can_start_again(ros_context, spinner,
     assert resp.success, resp.message
     assert rec.session.folder != folder
     assert trigger(node, '/camera/recorder/stop').success
+
+
+def test_acquisition_stops_on_a_full_disk(ros_context, spinner, tmp_path, monkeypatch):
+    """The one-process graph writes from its bag thread: a failed write ends the session
+    (stop_reason in session.yaml), it does not go on recording."""
+    from stereofas_ros.nodes.acquisition import Acquisition
+
+    node = spinner.add(Acquisition(context=ros_context, parameter_overrides=[
+        Parameter('output_dir', value=str(tmp_path / 's')), Parameter('fps', value=5.0),
+        Parameter('subject_id', value='s1')]))
+    ok, msg = node.start()
+    assert ok, msg
+    rec = node.recording
+    assert wait_until(lambda: rec.bag.message_count >= 5, 30.0)
+
+    def full(*a, **k):
+        raise _Full(28, 'No space left on device')
+
+    monkeypatch.setattr(rec.bag, 'write', full)
+    assert wait_until(lambda: node.recording is None, 15.0)
+    assert wait_until(lambda: 'stop_reason' in read_session_yaml(rec.folder)[1], 15.0)
+    reason = read_session_yaml(rec.folder)[1]['stop_reason']
+    assert reason.startswith('write failed on /camera/') and 'No space left' in reason

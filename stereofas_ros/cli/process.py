@@ -4,11 +4,17 @@ into a new bag, with the session's stored calibration or another one."""
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
+from pathlib import Path
 from typing import TextIO
 
+from stereofas_ros.cli._io import add_force
+from stereofas_ros.contract import CALIBRATION_DIR, SESSION_YAML
+from stereofas_ros.errors import StereofasError
 from stereofas_ros.offline import Report, process_bag
+from stereofas_ros.session import session_folder
 
 
 def default_jobs() -> int:
@@ -43,9 +49,30 @@ def add_parser(sub) -> None:
         ' (calibration/) go beside OUT_BAG, as in a recorded session: give OUT_BAG as'
         ' NEW_SESSION_FOLDER/bag.')
     p.add_argument('in_bag', metavar='IN_BAG', help='recorded bag (rosbag2 folder or .mcap)')
-    p.add_argument('out_bag', metavar='OUT_BAG', help='new bag folder (must not exist)')
+    p.add_argument('out_bag', metavar='OUT_BAG', help='new bag folder (must not exist, unless'
+                   ' --force: the old output, with its session.yaml and calibration/, is'
+                   ' replaced once the new one is complete)')
     add_common(p)
+    add_force(p)
     p.set_defaults(func=run)
+
+
+def set_aside(in_bag: Path, out_bag: Path) -> list[tuple[Path, Path]]:
+    """``--force``: move an existing output (the bag, and the session.yaml and calibration/
+    beside it) to hidden names, to be removed once the new one is complete or put back if it
+    fails. Never the input's own bag or session."""
+    in_session = session_folder(in_bag)
+    inputs = {in_bag.resolve().parent} | ({in_session.resolve()} if in_session else set())
+    if in_bag.resolve() == out_bag.resolve() or out_bag.parent.resolve() in inputs:
+        raise StereofasError(f'expected an output outside the input session, got {out_bag}'
+                             f' for {in_bag} (--force never replaces the input)')
+    moved = []
+    for p in (out_bag, out_bag.parent / SESSION_YAML, out_bag.parent / CALIBRATION_DIR):
+        if p.exists() or p.is_symlink():
+            aside = p.with_name(f'.{p.name}.replaced-{os.getpid()}')
+            os.rename(p, aside)
+            moved.append((p, aside))
+    return moved
 
 
 class ProgressBar:
@@ -98,13 +125,23 @@ def print_notes(command: str, report: Report) -> None:
 
 
 def run(args) -> int:
+    moved = set_aside(Path(args.in_bag), Path(args.out_bag)) if args.force else []
     bar = ProgressBar('process', enabled=not args.no_progress)
     try:
         report = process_bag(args.in_bag, args.out_bag, calibration_dir=args.calibration,
                              params_file=args.params, jobs=args.jobs,
                              namespace=args.namespace, progress=bar)
+    except BaseException:
+        for p, aside in reversed(moved):  # the old output back (the new one removed itself)
+            os.rename(aside, p)
+        raise
     finally:
         bar.close()
+    for _, aside in moved:
+        if aside.is_dir() and not aside.is_symlink():
+            shutil.rmtree(aside)
+        else:
+            aside.unlink()
     print_notes('process', report)
     print(f'processed {report.frames} frames ({report.duration_s:.2f} s of session) in'
           f' {report.wall_s:.2f} s: {report.realtime_factor:.2f}x real time, {args.jobs} job(s)')

@@ -183,3 +183,33 @@ def test_unexpected_exception_is_one_line(files, capsys, monkeypatch, exc, line)
     assert main(align(files)) == 2
     assert capsys.readouterr().err.strip() == line
     assert not (files / 'out').exists()
+
+
+def test_process_refuses_an_existing_output_and_force_replaces_it(tmp_path, capsys):
+    from stereofas_ros.offline import record_synthetic_session
+    from stereofas_ros.session import read_session_yaml
+
+    bag = record_synthetic_session(tmp_path / 'in', 2)
+    out = tmp_path / 'out' / 'bag'
+    argv = ['process', str(bag), str(out), '--jobs', '1', '--no-progress']
+    assert main(argv) == 0
+    first = read_session_yaml(out.parent)[1]['processed']['time']
+    capsys.readouterr()
+    assert main(argv) == 2
+    assert 'expected a new output bag path, got existing' in capsys.readouterr().err
+    assert main([*argv, '--force']) == 0  # replaced once the new one is complete
+    second = read_session_yaml(out.parent)[1]['processed']['time']
+    assert second != first
+    # a --force run that fails puts the old output back
+    bad = write(tmp_path / 'p.yaml', bytes(range(128, 256)))
+    capsys.readouterr()
+    assert main([*argv, '--force', '--params', str(bad)]) == 2
+    assert 'expected UTF-8 text in' in capsys.readouterr().err
+    assert read_session_yaml(out.parent)[1]['processed']['time'] == second
+    assert sorted(p.name for p in out.parent.iterdir()) == ['bag', 'calibration',
+                                                            'session.yaml']
+    capsys.readouterr()
+    # never the input: its own session folder is refused even with --force
+    assert main(['process', str(bag), str(bag.parent / 'bag2'), '--force']) == 2
+    assert 'never replaces the input' in capsys.readouterr().err
+    assert (bag / 'metadata.yaml').is_file() and (bag.parent / 'session.yaml').is_file()

@@ -523,6 +523,11 @@ def test_damaged_bags_give_a_clear_error(broken, case, tmp_path):
                          ('preview', tmp_path / 'v.png')):
         proc = cli(command, bag, out, *(['--frame', '20'] if command == 'preview' else []))
         assert 'Traceback' not in proc.stderr, (command, proc.stderr)
+        if case == 'damaged chunk':  # fails its CRC: skipped with a warning, never used
+            assert proc.returncode == 0, (command, proc.stdout, proc.stderr)
+            assert f'stereofas {command}: warning: {culprit}: chunk at byte' in proc.stderr
+            assert 'CRC mismatch; skipped' in proc.stderr, (command, proc.stderr)
+            continue
         assert proc.returncode == 2, (command, proc.stdout, proc.stderr)
         assert str(culprit) in proc.stderr or str(bag) in proc.stderr, (command, proc.stderr)
         last = proc.stderr.strip().splitlines()[-1]  # after the progress lines

@@ -1,12 +1,13 @@
 """rosbag2 (MCAP) recordings: writer, reader and playback, info, repair.
 
 Modules: ``typestore`` (types, QoS, hashes), ``writer`` (BagWriter) and ``mcapchunks`` (its
-zero-copy chunks), ``queued_writer`` (a writer thread in front of it), ``sequence`` (drop
-counting), ``reader`` (BagPlayback, summaries), ``info`` (bag info), ``replay`` (clock, topic
-selection), ``layout`` (find/check a bag, recording locks), ``metadata_yaml`` (rosbag2
-metadata.yaml), ``mcaprecords`` / ``mcapsummary`` (MCAP records and summaries through the
-``mcap`` library), ``rebuild`` (damaged MCAP -> complete one), ``sqlite`` (.db3 bags),
-``repair`` (repair_bag).
+zero-copy chunks and CRCs), ``queued_writer`` (a writer thread in front of it), ``sequence``
+(drop counting), ``outages`` (gaps of a stream), ``reader`` (BagPlayback, summaries),
+``info`` (bag info), ``replay`` (clock, topic selection), ``layout`` (find/check a bag,
+recording locks), ``metadata_yaml`` (rosbag2 metadata.yaml), ``mcaprecords`` /
+``mcapsummary`` (MCAP records and summaries through the ``mcap`` library), ``mcapverify``
+(CRC-checked reading, ``bag info --verify``), ``rebuild`` (damaged MCAP -> complete one),
+``sqlite`` (.db3 bags), ``repair`` (repair_bag).
 """
 
 from stereofas_ros.bag.info import bag_info, rate_hz
@@ -43,6 +44,7 @@ from stereofas_ros.bag.mcaprecords import (
     SchemaInfo,
 )
 from stereofas_ros.bag.mcapsummary import mcap_topic_times
+from stereofas_ros.bag.mcapverify import McapVerification, verify_bag, verify_mcap
 from stereofas_ros.bag.metadata_yaml import (
     METADATA_KEY,
     METADATA_YAML,
@@ -53,6 +55,7 @@ from stereofas_ros.bag.metadata_yaml import (
     topic_entry,
     write_metadata_yaml,
 )
+from stereofas_ros.bag.outages import OUTAGE_PERIODS, Outage, OutageTracker
 from stereofas_ros.bag.queued_writer import MAX_QUEUED_BYTES, QueuedBagWriter
 from stereofas_ros.bag.reader import BagPlayback, BagTopic, read_bag_summary
 from stereofas_ros.bag.rebuild import CHUNK_TARGET_BYTES, rebuild_mcap
@@ -91,6 +94,7 @@ __all__ = [
     'METADATA_KEY',
     'METADATA_YAML',
     'McapScan',
+    'McapVerification',
     'OP_ATTACHMENT',
     'OP_ATTACHMENT_INDEX',
     'OP_CHANNEL',
@@ -106,6 +110,9 @@ __all__ = [
     'OP_SCHEMA',
     'OP_STATISTICS',
     'OP_SUMMARY_OFFSET',
+    'OUTAGE_PERIODS',
+    'Outage',
+    'OutageTracker',
     'ROSBAG2_METADATA_NAME',
     'RepairReport',
     'ReplayClock',
@@ -135,5 +142,7 @@ __all__ = [
     'sqlite_problem',
     'sqlite_topic_times',
     'topic_entry',
+    'verify_bag',
+    'verify_mcap',
     'write_metadata_yaml',
 ]

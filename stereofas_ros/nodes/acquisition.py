@@ -12,6 +12,7 @@ nodes stay, for graphs spread over hosts.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -66,6 +67,7 @@ from stereofas_ros.ros.recording import (
     RECORDING_SPECS,
     open_session,
     session_summary,
+    stop_section,
 )
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
@@ -160,6 +162,7 @@ class Acquisition(CameraDriver):
         self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
         self.load_reference()
         self.recording: _Recording | None = None
+        self._stop_lock = threading.Lock()  # stop() also from a failed write's thread
         self.published = {'raw': 0, 'depth': 0, 'aligned': 0}
         self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
                                     ('align', self._align_stage)],
@@ -203,7 +206,9 @@ class Acquisition(CameraDriver):
                 self.get_logger().debug(f'not recorded on {pub.topic_name}: {exc}')
 
     def _on_write_error(self, topic: str, exc: BaseException) -> None:
-        self.get_logger().error(f'write failed on {topic}: {exc}', throttle_duration_sec=2.0)
+        """A write failed in the bag's thread (a full disk, an I/O error): the session ends,
+        from a thread of its own (stopping waits for the bag's thread)."""
+        threading.Thread(target=self._write_failed, args=(topic, exc), daemon=True).start()
 
     def _raw_stage(self, f: _Frame) -> _Frame:
         h_rgb, h_ir = make_header(f.stamp, f.rgb_frame), make_header(f.stamp, f.ir_frame)
@@ -276,9 +281,8 @@ class Acquisition(CameraDriver):
         if rec is not None:
             try:
                 rec.write(DIAGNOSTICS_TOPIC, DIAGNOSTICS, data)
-            except (StereofasError, OSError) as exc:
-                self.get_logger().error(f'write failed on {DIAGNOSTICS_TOPIC}: {exc}',
-                                        throttle_duration_sec=2.0)
+            except StereofasError as exc:  # stopped under us: the session is complete
+                self.get_logger().debug(f'not recorded on {DIAGNOSTICS_TOPIC}: {exc}')
 
     def _on_stage_error(self, stage: str, exc: BaseException) -> None:
         self.get_logger().error(f'{stage}: frame dropped: {exc}', throttle_duration_sec=2.0)
@@ -368,15 +372,22 @@ class Acquisition(CameraDriver):
         rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
-        rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
+        try:
+            rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
+        except (StereofasError, OSError) as exc:  # nothing half open: the folder goes
+            rec.queue.close()
+            writer.abort()
+            return False, f'cannot start a session: {exc}'
         self.recording = rec
         return True, f'recording into {writer.folder}'
 
-    def stop(self) -> tuple[bool, str]:
-        rec = self.recording
+    def stop(self, reason: str | None = None) -> tuple[bool, str]:
+        """End the session; ``reason``: why it ended by itself (a write failed), kept in
+        session.yaml as ``stop_reason``."""
+        with self._stop_lock:
+            rec, self.recording = self.recording, None
         if rec is None:
             return False, 'not recording'
-        self.recording = None
         rec.queue.close()  # everything the stages handed over is in the bag
         stats = rec.bag.stats
         now = self.stage_drops()
@@ -386,10 +397,22 @@ class Acquisition(CameraDriver):
                 'first_ns': s.first_ns, 'last_ns': s.last_ns}
             for t, s in stats.items()}
         try:
-            rec.writer.finish(topics)
+            rec.writer.finish(topics, **stop_section(reason))
         except (StereofasError, OSError) as exc:
             return False, f'session {rec.folder} stopped with an error: {exc}'
         return True, session_summary(rec.folder, topics)
+
+    def _write_failed(self, topic: str, exc: BaseException) -> None:
+        """The session ends at a failed write, with what was written kept (``stereofas bag
+        repair`` if the bag could not be closed); later failures of the same session are
+        the same event."""
+        if self.recording is None:
+            return
+        reason = f'write failed on {topic}: {exc}'
+        ok, msg = self.stop(reason)
+        if ok or msg != 'not recording':
+            self.get_logger().error(f'recording stopped: {reason}'
+                                    + ('' if ok else f'; {msg}'))
 
     def stage_drops(self) -> dict[str, int]:
         """Frames dropped so far before each output group: a frame dropped at the depth

@@ -21,6 +21,7 @@ from typing import Any
 import yaml
 
 from stereofas_ros.errors import SessionError
+from stereofas_ros.files import read_text_file, yaml_problem
 
 ID_MAX_LEN = 64
 SHORT_TEXT_MAX_LEN = 256
@@ -177,7 +178,8 @@ class SessionMetadata:
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
-            raise SessionError(f'expected valid YAML session metadata, got: {exc}') from None
+            raise SessionError('expected valid YAML session metadata, got:'
+                               f' {yaml_problem(exc)}') from None
         return cls.from_dict(data)
 
 
@@ -195,14 +197,12 @@ def field_error(name: str, value: object) -> str | None:
 def load_metadata(path: str | os.PathLike[str]) -> SessionMetadata:
     """Read metadata from a YAML file: a plain mapping or a ``session.yaml``."""
     p = Path(path)
-    try:
-        text = p.read_text(encoding='utf-8')
-    except OSError as exc:
-        raise SessionError(f'expected a readable metadata file at {p}, got: {exc}') from None
+    text = read_text_file(p, 'metadata', error=SessionError)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
-        raise SessionError(f'expected valid YAML in {p}, got: {exc}') from None
+        raise SessionError(f'expected valid YAML in {p}, got: {yaml_problem(exc)}'
+                           ) from None
     if isinstance(data, Mapping) and isinstance(data.get('metadata'), Mapping):
         data = data['metadata']
     try:

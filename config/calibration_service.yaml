@@ -7,6 +7,7 @@
     board_spacing_m: 0.03
     board_ring: true
     min_views: 10
+    model: auto                       # distortion model: auto (chosen by held-out error) | k1k2 | k1k2p | full | rational
     max_rms_px: 1.0
     force: false
     output_dir: ''                    # empty: $ROS_HOME/stereofas_calibration

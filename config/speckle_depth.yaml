@@ -17,6 +17,7 @@
     speckle_window: 100
     speckle_range: 1.0
     lr_check: 1.0
+    binocular_method: sgbm            # binocular mode: sgbm (semi-global) | speckle
     max_residual: 0.3
     min_depth_m: 0.15
     max_depth_m: 6.0

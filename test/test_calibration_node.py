@@ -72,19 +72,19 @@ def test_capture_calibrate_push(rig_nodes, tmp_path):
         t, g = model.intrinsics, got.intrinsics
         assert abs(g.fx / t.fx - 1) < 0.005 and abs(g.fy / t.fy - 1) < 0.005, (name, g)
         assert abs(g.cx - t.cx) < 1.0 and abs(g.cy - t.cy) < 1.0, (name, g)
-        # Distortion close: the two models map the whole image alike. Which 15 poses of the
-        # driver's 40 get captured depends on timing. On the paper's rig (IR fy/fx = 1.05, no
-        # IR distortion, fitted with five coefficients) 15 consecutive poses from every start
-        # frame give an IR worst case of 0.80 px (median 0.53; RGB 0.31, median 0.16), at
-        # the image corners beyond the board points, where the fitted k3 extrapolates; a
-        # capture that skips a pose can do slightly worse (0.83 seen). The nominal rig gave
-        # 0.54 (median 0.32) against the 0.75 bound of before. test_calibrate.py holds fixed
-        # view sets to 0.5 px; choosing the model the views support is issue 12.
+        # Distortion close: with the true K, the fitted distortion maps the whole image as
+        # the true one does. (K's own errors are bounded just above: 0.5 % of f alone moves
+        # an image corner by up to 1.9 px, so a whole-image bound on both together, 1.0 px
+        # before, failed now and then on a capture whose focal error was within its bound,
+        # while the fitted distortion was right.) The model is chosen by the views (issue
+        # 12): the paper rig's undistorted IR gets k1 k2 only, so nothing extrapolates at the
+        # corners.
         h, w = model.height, model.width
         u, v = np.meshgrid(np.linspace(0, w - 1, 33), np.linspace(0, h - 1, 25))
         px = np.stack([u, v], -1)
-        diff = np.linalg.norm(got.project(model.unproject(px, 1.0)) - px, axis=-1)
-        assert diff.max() < 1.0, (name, diff.max())
+        same_k = replace(got, intrinsics=model.intrinsics)
+        diff = np.linalg.norm(same_k.project(model.unproject(px, 1.0)) - px, axis=-1)
+        assert diff.max() < 0.5, (name, diff.max())
         # The driver has the new values and publishes them.
         assert driver.models[name].intrinsics == g
     ext = load_extrinsics(tmp_path / 'calib' / 'extrinsics.yaml')

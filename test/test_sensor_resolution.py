@@ -9,7 +9,6 @@ at sensor resolution), which the node picks for a 1280x800 stream."""
 from __future__ import annotations
 
 import threading
-import time
 
 import cv2
 import numpy as np
@@ -58,6 +57,18 @@ class Newest(Node):
             self.newest[topic] = msg
             self.count[topic] += 1
 
+    def same_capture(self, out: list) -> bool:
+        """When the newest aligned depth and RGBI are of one capture, append (depth,
+        aligned depth, RGBI) to ``out`` (the aligner publishes them one after the other: a
+        look in between sees the next frame's depth beside the previous RGBI)."""
+        with self.lock:
+            a = self.newest.get('aligned/depth/image_raw')
+            b = self.newest.get('aligned/rgbi/image_raw')
+            if a is None or b is None or a.header.stamp != b.header.stamp:
+                return False
+            out.append((self.newest['depth/image_raw'], a, b))
+            return True
+
     def ready(self, n: int) -> bool:
         with self.lock:
             return all(c >= n for c in self.count.values())
@@ -92,11 +103,9 @@ def test_ir_1280x800_runs_the_same_graph(rgb_size, ros_context, spinner, tmp_pat
 
     try:
         assert wait_until(lambda: probe.ready(2), timeout=180.0), logs()
-        time.sleep(0.1)
-        with probe.lock:
-            depth_msg = probe.newest['depth/image_raw']
-            aligned_msg = probe.newest['aligned/depth/image_raw']
-            rgbi_msg = probe.newest['aligned/rgbi/image_raw']
+        snap: list[tuple[Image, Image, Image]] = []
+        assert wait_until(lambda: probe.same_capture(snap), timeout=10.0), logs()
+        depth_msg, aligned_msg, rgbi_msg = snap[0]
         assert all(p.running() for p in procs), logs()
     finally:
         rcs = [p.stop(timeout=20) for p in procs]

@@ -18,10 +18,9 @@ from typing import Any, TextIO
 
 from stereofas_ros.contract import DIAGNOSTICS_TOPIC
 from stereofas_ros.errors import StereofasError
+from stereofas_ros.pipeline import LEVEL_NAMES, STALE_S
 from stereofas_ros.ros.dds import apply_default_dds_profile
 
-LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
-STALE_S = 3.0  # a row older than this (s) is shown STALE
 FIRST_PERIOD_S = 1.1  # --once: every 1 Hz node has published once this long after the first
 CLEAR = '\x1b[H\x1b[2J'
 COLUMNS = (('name', 44), ('level', 5), ('rate/exp Hz', 11), ('drops', 5),
@@ -41,7 +40,7 @@ def add_parser(sub: Any) -> None:
 
 def level_name(level: Any) -> str:
     value = level[0] if isinstance(level, (bytes, bytearray)) else int(level)
-    return LEVELS.get(value, str(value))
+    return LEVEL_NAMES.get(value, str(value))
 
 
 def _pair(a: str, b: str) -> str:

@@ -18,7 +18,7 @@ from stereofas_ros.console.sessions import (
     session_record,
 )
 from stereofas_ros.console.state import Console, Recording
-from stereofas_ros.console.status import LEVELS, status_row, status_rows
+from stereofas_ros.console.status import status_row, status_rows
 from stereofas_ros.console.views import (
     VIEW_TOPICS,
     VIEWS,
@@ -31,7 +31,6 @@ from stereofas_ros.console.views import (
 
 __all__ = [
     'FIELDS',
-    'LEVELS',
     'VIEWS',
     'VIEW_TOPICS',
     'Console',

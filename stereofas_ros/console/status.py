@@ -7,15 +7,14 @@ import time
 from collections.abc import Mapping
 from typing import Any
 
-LEVELS = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
-STALE_S = 3.0  # a status older than this (s) shows STALE (its node stopped)
+from stereofas_ros.pipeline import LEVEL_NAMES, STALE_S
 
 
 def status_row(status: Mapping[str, Any], age_s: float) -> dict[str, Any]:
     """``status``: name, level (int), message, values (key -> text), as the bridge keeps
     each DiagnosticStatus."""
     kv = status['values']
-    level = 'STALE' if age_s > STALE_S else LEVELS.get(int(status['level']), 'ERROR')
+    level = 'STALE' if age_s > STALE_S else LEVEL_NAMES.get(int(status['level']), 'ERROR')
     return {'name': status['name'], 'level': level, 'message': status['message'],
             'rate_hz': kv.get('rate_hz', ''), 'expected_hz': kv.get('expected_hz', ''),
             'dropped': kv.get('dropped', ''), 'latency_p50_ms': kv.get('latency_p50_ms', ''),

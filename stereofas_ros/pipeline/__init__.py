@@ -3,6 +3,8 @@ decoder, synchronisers, and the health figures of the streams (/diagnostics). Li
 offline tools run frames through these alone."""
 
 from stereofas_ros.pipeline.health import (
+    LEVEL_NAMES,
+    STALE_S,
     ErrorFigures,
     Health,
     HealthReport,
@@ -59,6 +61,8 @@ __all__ = [
     'ErrorFigures',
     'HealthReport',
     'HealthRule',
+    'LEVEL_NAMES',
+    'STALE_S',
     'Level',
     'PipelineParams',
     'PixelFormat',

@@ -62,6 +62,12 @@ class Level(IntEnum):
     ERROR = 2
 
 
+LEVEL_NAMES = {0: 'OK', 1: 'WARN', 2: 'ERROR', 3: 'STALE'}
+"""Names of the DiagnosticStatus levels, as a viewer shows them (3: STALE)."""
+STALE_S = 3.0
+"""A status received longer ago than this (s) shows as STALE: its node stopped."""
+
+
 @dataclass(frozen=True)
 class HealthRule:
     """The thresholds of :func:`judge` and the window of the figures.

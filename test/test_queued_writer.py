@@ -59,10 +59,9 @@ def test_put_waits_for_room_instead_of_dropping():
     assert q.queued_bytes <= 3000
     bag.gate.set()
     assert done.wait(5.0)
-    q.flush()
+    q.close()
     assert [s for _, s, _ in bag.written] == [0, 1, 2, 3, 4]
     assert q.queued_bytes == 0
-    q.close()
 
 
 def test_a_failed_write_is_reported_and_the_next_ones_are_written():

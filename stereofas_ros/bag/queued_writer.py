@@ -6,8 +6,8 @@ A :class:`BagWriter` closes a chunk (megabytes written to the file) inside which
 that write, and the next stage's publishing behind it. :class:`QueuedBagWriter` takes the
 messages into a queue and writes them from one thread, in the order given. Nothing is
 dropped: when ``max_bytes`` are waiting, :meth:`put` waits (back-pressure) rather than lose a
-message. :meth:`flush` returns when everything given so far is written; :meth:`close` flushes
-and ends the thread (the bag itself stays open: its owner finishes it). A failed write is
+message. :meth:`close` returns when everything given so far is written and ends the thread
+(the bag itself stays open: its owner finishes it). A failed write is
 handed to ``on_error`` and the thread goes on with the next message.
 """
 
@@ -38,8 +38,7 @@ class QueuedBagWriter:
         self._on_error = on_error
         self._max = max_bytes
         self._queue: deque[tuple[str, str, Sequence[Any], int, Any]] = deque()
-        self._queued = 0  # bytes in the queue
-        self._busy = False  # the thread holds a message it has not written yet
+        self._queued = 0  # bytes waiting, the message being written included
         self._closing = False
         self._cond = threading.Condition()
         self._thread = threading.Thread(target=self._run, name='bag-writer', daemon=True)
@@ -63,14 +62,8 @@ class QueuedBagWriter:
             self._queued += n
             self._cond.notify_all()
 
-    def flush(self) -> None:
-        """Return when every message put so far is written (or has failed)."""
-        with self._cond:
-            while self._queue or self._busy:
-                self._cond.wait()
-
     def close(self) -> None:
-        """Flush and end the writer thread; later :meth:`put` calls raise."""
+        """Write what is queued and end the writer thread; later :meth:`put` calls raise."""
         with self._cond:
             self._closing = True
             self._cond.notify_all()
@@ -84,7 +77,6 @@ class QueuedBagWriter:
                 if not self._queue:
                     return  # closing, and everything is written
                 topic, msgtype, qos, stamp, data = self._queue.popleft()
-                self._busy = True
             try:
                 if topic not in self.bag.topics:
                     self.bag.add_topic(topic, msgtype, qos)
@@ -93,6 +85,5 @@ class QueuedBagWriter:
                 self._on_error(topic, exc)
             finally:
                 with self._cond:
-                    self._busy = False
                     self._queued -= len(data)
                     self._cond.notify_all()

@@ -372,12 +372,8 @@ class Acquisition(CameraDriver):
         rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
-        try:
-            rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
-        except (StereofasError, OSError) as exc:  # nothing half open: the folder goes
-            rec.queue.close()
-            writer.abort()
-            return False, f'cannot start a session: {exc}'
+        # queued: a failed write of it ends the session as any other (_on_write_error)
+        rec.write(self.pub_ext.topic_name, TRANSFORM, ext, latched=True)
         self.recording = rec
         return True, f'recording into {writer.folder}'
 

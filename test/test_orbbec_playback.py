@@ -109,14 +109,18 @@ def test_driver_publishes_one_stamp_per_capture_and_the_device_depth(tmp_path):
     stamps = [m[0] for m in t['rgb']]
     for topic in ('ir', 'speckle', 'depth', 'rgb_info', 'ir_info', 'depth_info'):
         assert [m[0] for m in t[topic]] == stamps, topic  # the same stamp for one capture
-    # device intervals, mapped at playback rate 4 (33.333 ms / 4), not the arrival jitter
-    # (a step differs only where a lower transfer delay moved the offset: sources.clock)
-    steps = np.diff(stamps) / 1e6
-    assert np.median(steps) == pytest.approx(1000.0 / 30 / 4, abs=0.01)
-    assert np.all(steps > 0) and np.all(np.abs(steps - 1000.0 / 30 / 4) < 5.0)
     depth_values = [m[2] for m in t['depth']]
     first = (depth_values[0][0] - rec.depth_mm0) // 10
     assert depth_values == [[rec.depth_mm0 + 10 * (first + k)] for k in range(n)]
+    # stamp = device time / playback rate 4 + offset, the offset being the lowest transfer
+    # delay seen so far (sources.clock): it never rises, so no arrival jitter reaches a stamp,
+    # and it falls only where a frame came through faster than all before it
+    device_ns = np.array(rec.stamps()[first:first + n], dtype=np.int64) * 1000
+    offsets = np.array(stamps, dtype=np.int64) - device_ns // 4
+    assert np.all(np.diff(offsets) <= 0), np.diff(offsets)
+    assert np.all(np.diff(stamps) > 0)
+    # how far the offset falls is the load's (a first frame 6 ms late on a busy machine), not
+    # the clock's: no bound on it here
     assert {m[1] for m in t['depth']} == {'16UC1'} and {m[1] for m in t['ir']} == {'mono16'}
     assert t['depth'][0][3] == 'camera_ir_optical_frame'
     fx, fy, cx, cy = rec.ir.K

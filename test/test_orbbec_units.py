@@ -224,3 +224,13 @@ def test_clock_reanchors_on_a_jump_and_scales_by_rate():
     assert clock.anchors == 2 and later == host + 60_000_000
     with pytest.raises(ValueError):
         DeviceClock(rate=0)
+
+
+def test_clock_steps_are_the_device_steps_to_the_nanosecond_at_epoch_times():
+    # device stamps in epoch microseconds (as a recording's are) are ~1.4e18 ns: a float
+    # division by the rate would round each one by up to ~128 ns
+    clock = DeviceClock(rate=4.0)
+    dev0, host0 = 1_372_881_130_013_564_000 * 4, 1_766_000_000_000_000_000
+    device = [dev0 + round(i * 1e9 / 30 / 1000) * 1000 for i in range(30)]
+    stamps = [clock.stamp(d, host0 + (d - dev0) // 4 + 2_000_000) for d in device]
+    assert np.diff(stamps).tolist() == (np.diff(device) // 4).tolist()

@@ -30,6 +30,9 @@ class DeviceClock:
             raise ValueError(f'expected positive rate, window and jump, got {rate},'
                              f' {window_s}, {max_jump_s}')
         self.rate = rate
+        # device ns -> host ns in integers: a float division of epoch-sized nanoseconds
+        # would round each stamp by up to ~100 ns, and the steps with it
+        self._rate_ppb = max(1, round(rate * NS))
         self.window_ns = int(window_s * NS)
         self.max_jump_ns = int(max_jump_s * NS)
         # (host_ns, host - device/rate), the differences increasing: a monotonic queue whose
@@ -42,7 +45,7 @@ class DeviceClock:
     def stamp(self, device_ns: int, host_ns: int) -> int:
         """The host-time stamp of a frame with this device time that arrived at host_ns."""
         if self._last is not None:
-            dev_step = (device_ns - self._last[0]) / self.rate
+            dev_step = (device_ns - self._last[0]) * NS // self._rate_ppb
             host_step = host_ns - self._last[1]
             if dev_step < 0 or abs(dev_step - host_step) > self.max_jump_ns:
                 self._low.clear()
@@ -50,7 +53,7 @@ class DeviceClock:
             self.anchors += 1
             self._last_stamp = 0
         self._last = (device_ns, host_ns)
-        mapped = int(device_ns / self.rate)
+        mapped = device_ns * NS // self._rate_ppb
         diff = host_ns - mapped
         while self._low and self._low[-1][1] >= diff:
             self._low.pop()

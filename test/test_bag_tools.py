@@ -475,6 +475,28 @@ def test_writer_closes_chunks_of_slow_topics_on_time(tmp_path):
     assert [raw for _, raw in read_bag_messages(crash)[NOTE]] == [string_cdr(t) for t in 'abc']
 
 
+def test_writer_fsyncs_then_drops_what_is_on_disk_from_the_page_cache(tmp_path, monkeypatch):
+    """A recording is not read back while it is written: after each periodic fsync its pages
+    leave the page cache (a 10-minute session would otherwise fill it)."""
+    calls = []
+    real = os.posix_fadvise
+    monkeypatch.setattr(os, 'fsync', lambda fd: calls.append(('fsync', fd)))
+    monkeypatch.setattr(os, 'posix_fadvise', lambda fd, off, n, advice: (
+        calls.append(('fadvise', fd, off, n, advice)), real(fd, off, n, advice)))
+    path = tmp_path / 'bag'
+    bag = BagWriter(path, fsync_interval_s=0.2)
+    try:
+        bag.add_topic(NOTE, STRING)
+        bag.write(NOTE, T0, string_cdr('a'))
+        assert wait_until(lambda: any(c[0] == 'fadvise' for c in calls), timeout=5.0)
+    finally:
+        bag.close()
+    first = next(i for i, c in enumerate(calls) if c[0] == 'fadvise')
+    assert calls[first - 1] == ('fsync', calls[first][1])  # synced first, then dropped
+    assert calls[first][2:] == (0, 0, os.POSIX_FADV_DONTNEED)
+    assert [raw for _, raw in read_bag_messages(path)[NOTE]] == [string_cdr('a')]
+
+
 def test_writer_background_thread_keeps_a_crash_copy_complete(tmp_path):
     """Without further writes, the writer's thread puts the open chunk on disk within about
     FLUSH_INTERVAL_S and refreshes metadata.yaml (counts, custom data) for the repair."""

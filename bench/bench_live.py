@@ -9,7 +9,8 @@ after the other in the same run, each recording a session while an external raw 
 Figures per graph: the rate of every stream in the bag against the set fps, the drops the
 recording counted, stamp-to-receive latency at the viewer (p50/p95/p99), the CPU of every
 project process together (cores), and with --soak: RSS and open fds sampled every 10 s
-(growth after the first minute). The synthetic source plays a pre-rendered loop
+(growth after the first minute) and the machine's page cache (a recording drops its pages
+after each fsync: the cache stays flat). The synthetic source plays a pre-rendered loop
 (synthetic.loop_frames), so the figures show what the pipeline costs with a real sensor.
 Targets (issue 10, 2 cores): >= 29.7 fps on every stream, 0 drops, aligned latency p95 < 40 ms
 and p99 < 60 ms, <= 1.2 cores; 1280x800: >= 15 fps, p95 < 100 ms.
@@ -34,6 +35,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from stereofas_ros.bag import read_bag_summary  # noqa: E402
 from stereofas_ros.cli.demo import PROBED, demo_environment, start_graph  # noqa: E402
 from stereofas_ros.session import read_session_yaml  # noqa: E402
+
+
+def page_cache_mb() -> tuple[float, float]:
+    """The machine's page cache and its dirty part (MB), from /proc/meminfo."""
+    with open('/proc/meminfo') as f:
+        kb = {k: int(v.split()[0]) for k, v in (line.split(':', 1) for line in f)}
+    return round(kb['Cached'] / 1024, 1), round(kb['Dirty'] / 1024, 1)
 
 
 def rss_fds(pid: int) -> tuple[int, int]:
@@ -79,6 +87,7 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
         while time.monotonic() - t0 < seconds:
             spin_for(node, min(10.0, seconds - (time.monotonic() - t0)))
             samples.append({'t_s': round(time.monotonic() - t0, 1),
+                            'page_cache_mb': page_cache_mb(),
                             **{p.name: rss_fds(p.proc.pid) for p in procs}})
         latency = probe.stop()
         cores = cpu.stop()
@@ -118,7 +127,11 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
             'rss_mb_end': round(last[name][0] / 2**20, 1),
             'rss_growth_pct': round(100.0 * (last[name][0] / first[name][0] - 1.0), 2),
             'fds_after_1_min': first[name][1], 'fds_end': last[name][1]}
-            for name in first if name != 't_s'}
+            for name in first if name not in ('t_s', 'page_cache_mb')}
+        cache = [s['page_cache_mb'] for s in samples]
+        result['page_cache_mb'] = {  # the machine's: a recording must not fill it
+            'start': cache[0][0], 'max': max(c[0] for c in cache), 'end': cache[-1][0],
+            'dirty_max': max(c[1] for c in cache)}
     return result
 
 
@@ -165,6 +178,7 @@ def main() -> int:
                       ' dropped')
             if 'soak' in r:
                 print('  soak: ' + json.dumps(r['soak']))
+                print('  page cache (MB): ' + json.dumps(r['page_cache_mb']))
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         'machine': platform.machine(), 'cpus': os.cpu_count(),

@@ -113,11 +113,11 @@ class _Recording:
         self.queue = QueuedBagWriter(bag, on_error)
         self.folder = writer.folder
         self.drops_at_start = drops  # the stages' drop counts when the session started
+        self._qos = {False: (bag_qos('reliable'),),
+                     True: (bag_qos('reliable', 'transient_local', depth=1),)}
 
     def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
-        qos = (bag_qos('reliable', 'transient_local', depth=1) if latched
-               else bag_qos('reliable'))
-        self.queue.put(topic, msgtype, data, time.time_ns(), (qos,))
+        self.queue.put(topic, msgtype, data, time.time_ns(), self._qos[latched])
 
 
 def _output_group(topic: str) -> str:

@@ -13,8 +13,6 @@ nodes stay, for graphs spread over hosts.
 from __future__ import annotations
 
 import threading
-import time
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
@@ -28,8 +26,6 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
-from stereofas_ros.bag import BagWriter, QueuedBagWriter
-from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
     CAMERA_INFO,
@@ -60,15 +56,10 @@ from stereofas_ros.ros.conversions import (
     point_cloud_to_msg,
     transform_from_extrinsics,
 )
+from stereofas_ros.ros.inprocess_recording import InProcessRecording
 from stereofas_ros.ros.newest_extrinsics import NewestExtrinsics
 from stereofas_ros.ros.params import Param, check_update
-from stereofas_ros.ros.recording import (
-    METADATA,
-    RECORDING_SPECS,
-    open_session,
-    session_summary,
-    stop_section,
-)
+from stereofas_ros.ros.recording import METADATA, RECORDING_SPECS, open_session
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 from stereofas_ros.session import SessionWriter
@@ -100,31 +91,6 @@ class _Frame:
     rgb_frame: str
     ir_frame: str
     depth_mm: np.ndarray | None = None
-
-
-class _Recording:
-    """The session being recorded in this process: the bytes published, as they are, written
-    by the bag's own thread (a stage never waits for the file)."""
-
-    def __init__(self, writer: SessionWriter, bag: BagWriter, drops: dict[str, int],
-                 on_error: Callable[[str, BaseException], None]) -> None:
-        self.writer = writer
-        self.bag = bag
-        self.queue = QueuedBagWriter(bag, on_error)
-        self.folder = writer.folder
-        self.drops_at_start = drops  # the stages' drop counts when the session started
-        self._qos = {False: (bag_qos('reliable'),),
-                     True: (bag_qos('reliable', 'transient_local', depth=1),)}
-
-    def write(self, topic: str, msgtype: str, data: bytes, latched: bool = False) -> None:
-        self.queue.put(topic, msgtype, data, time.time_ns(), self._qos[latched])
-
-
-def _output_group(topic: str) -> str:
-    """Which stage's output a topic is (the latched extrinsics are none of them)."""
-    if topic.endswith(EXTRINSICS_TOPIC):
-        return ''
-    return 'aligned' if '/aligned/' in topic else 'depth' if '/depth/' in topic else 'raw'
 
 
 class Acquisition(CameraDriver):
@@ -161,7 +127,7 @@ class Acquisition(CameraDriver):
         self.depth_stage: DepthStage | None = None
         self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
         self.load_reference()
-        self.recording: _Recording | None = None
+        self.recording: InProcessRecording | None = None
         self._stop_lock = threading.Lock()  # stop() also from a failed write's thread
         self.published = {'raw': 0, 'depth': 0, 'aligned': 0}
         self.stages = StageThreads([('raw', self._raw_stage), ('depth', self._depth_stage),
@@ -369,7 +335,7 @@ class Acquisition(CameraDriver):
                                        self._describe_session)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = _Recording(writer, bag, self.stage_drops(), self._on_write_error)
+        rec = InProcessRecording(writer, bag, self.stage_drops(), self._on_write_error)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
         # queued: a failed write of it ends the session as any other (_on_write_error)
@@ -384,19 +350,7 @@ class Acquisition(CameraDriver):
             rec, self.recording = self.recording, None
         if rec is None:
             return False, 'not recording'
-        rec.queue.close()  # everything the stages handed over is in the bag
-        stats = rec.bag.stats
-        now = self.stage_drops()
-        dropped = {k: now[k] - rec.drops_at_start[k] for k in now}
-        topics: dict[str, dict[str, Any]] = {
-            t: {'type': s.msgtype, 'count': s.count, 'dropped': dropped.get(_output_group(t), 0),
-                'first_ns': s.first_ns, 'last_ns': s.last_ns}
-            for t, s in stats.items()}
-        try:
-            rec.writer.finish(topics, **stop_section(reason))
-        except (StereofasError, OSError) as exc:
-            return False, f'session {rec.folder} stopped with an error: {exc}'
-        return True, session_summary(rec.folder, topics)
+        return rec.finish(self.stage_drops(), reason)
 
     def _write_failed(self, topic: str, exc: BaseException) -> None:
         """The session ends at a failed write, with what was written kept (``stereofas bag

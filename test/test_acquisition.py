@@ -6,6 +6,7 @@ process`` runs exactly the nodes' stages: test_offline.py, test_reprocess_live.p
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,6 +21,7 @@ from stereofas_ros.contract import IMAGE, RECORDED_TOPICS
 from stereofas_ros.offline import decode, process_bag
 from stereofas_ros.pipeline import image_array
 from stereofas_ros.ros.launch import NodeProcess
+from stereofas_ros.ros.probe import child_pids
 
 PARAMS = {'fps': 5.0, 'synthetic.loop_frames': 8, 'block_size': 13, 'hole_fill_max_area': 40,
           'ir.encoding': 'mono16', 'subject_id': 'acq-01', 'attack_type': 'print'}
@@ -47,10 +49,11 @@ def _images(bag, topic: str) -> dict[int, np.ndarray]:
     return out
 
 
-@pytest.fixture(scope='module')
-def session(tmp_path_factory):
+@pytest.fixture(scope='module', params=['depth', 'depth,align', 'none'])
+def session(request, tmp_path_factory):
     """A session recorded by the acquisition node through recorder/start and recorder/stop,
-    and what a raw subscriber received meanwhile."""
+    and what a raw subscriber received meanwhile; its stages in child processes
+    (``pipeline.processes``: the default, both, none)."""
     import rclpy
 
     out = tmp_path_factory.mktemp('acq')
@@ -69,10 +72,18 @@ def session(tmp_path_factory):
 
     for t in COMPARED:
         node.create_subscription(Image, t, lambda _raw, t=t: count(t), qos, raw=True)
-    proc = NodeProcess('acquisition', {**PARAMS, 'output_dir': str(out / 'sessions')},
+    proc = NodeProcess('acquisition', {**PARAMS, 'output_dir': str(out / 'sessions'),
+                                       'pipeline.processes': request.param},
                        log=out / 'acquisition.log')
     try:
         assert wait_until(lambda: all(got.values()), 60.0), (out / 'acquisition.log').read_text()
+        stages = [n for n in request.param.split(',') if n != 'none']
+        children = child_pids(proc.proc.pid)  # one stage process each, out of its GIL
+        assert len(children) == len(stages), (request.param, children)
+        for pid in children:
+            cmdline = Path(f'/proc/{pid}/cmdline').read_bytes()
+            assert b'from stereofas_ros.pipeline.stage_process import main' in cmdline
+            assert '_rclpy' not in Path(f'/proc/{pid}/maps').read_text()  # no ROS there
         resp = _call(node, '/camera/recorder/start')
         assert resp.success, resp.message
         again = _call(node, '/camera/recorder/start')

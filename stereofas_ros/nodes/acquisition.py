@@ -25,7 +25,7 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
-from stereofas_ros.align import POINT_FIELDS, pack_point_cloud
+from stereofas_ros.align import POINT_FIELDS, pack_point_cloud, point_cloud
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
     CAMERA_INFO,
@@ -47,6 +47,9 @@ from stereofas_ros.pipeline import (
     AlignParams,
     AlignStage,
     DepthStage,
+    RemoteAlignStage,
+    RemoteDepthStage,
+    StageProcess,
     StageThreads,
     ir_pixels,
     load_depth_calibration,
@@ -66,6 +69,7 @@ from stereofas_ros.session import SessionWriter
 
 ALIGN_SPECS = stage_params(AlignParams)
 DEPTH_FILES = ('projector_file', 'reference', 'baseline_m', 'z0_m')
+PROCESS_CHOICES = ('depth', 'depth,align', 'align', 'none')
 OWN_SPECS = (
     *(DEPTH_SPECS[n] for n in (*DEPTH_FILES, 'opencv_threads')),
     *MATCHER_SPECS,
@@ -73,6 +77,9 @@ OWN_SPECS = (
     *RECORDING_SPECS,
     Param('pipeline.queue_size', 2, 'frames waiting at each stage at most (a slow stage drops'
           ' the oldest, counted)', read_only=True, range=(1, 30)),
+    Param('pipeline.processes', 'depth', 'stages that run in a child process of their'
+          " own (out of this process's interpreter lock, frames in shared memory); the others"
+          ' run in threads of this process', read_only=True, choices=PROCESS_CHOICES),
 )
 OWN_BY_NAME = {p.name: p for p in OWN_SPECS}
 
@@ -124,8 +131,10 @@ class Acquisition(CameraDriver):
                                  latched)
         self.projector: Projector | None = None
         self.reference: np.ndarray | None = None
-        self.depth_stage: DepthStage | None = None
-        self.align_stage = AlignStage(stage_from_params(AlignParams, self.p))
+        self.processes = {n: StageProcess(n) for n in self.p['pipeline.processes'].split(',')
+                          if n != 'none'}
+        self.depth_stage: DepthStage | RemoteDepthStage | None = None
+        self.align_stage = self._new_align_stage(stage_from_params(AlignParams, self.p))
         self.load_reference()
         self.recording: InProcessRecording | None = None
         self._stop_lock = threading.Lock()  # stop() also from a failed write's thread
@@ -203,9 +212,9 @@ class Acquisition(CameraDriver):
                 raise StereofasError('expected a projector calibration and reference, got'
                                      ' none (see the log; call depth/reload_reference)')
             ref, _ = reference_for_size(self.projector, self.reference, w, h)
-            stage = self.depth_stage = DepthStage(self.projector, ref, self.matcher_config())
+            stage = self.depth_stage = self._new_depth_stage(self.projector, ref)
         with self.diag.stage('depth', stream='depth/image_raw'):
-            f.depth_mm = stage.run(f.ir_model, f.speckle).depth_mm
+            f.depth_mm = stage.depth_mm(f.ir_model, f.speckle)
         self._publish_depth(f)
         return f
 
@@ -221,18 +230,18 @@ class Acquisition(CameraDriver):
     def _align_stage(self, f: _Frame) -> None:
         assert f.depth_mm is not None
         stage = self.align_stage
-        if stage.prepare(f.ir_model, f.rgb_model, self.extrinsics):
-            self.get_logger().info('calibration changed: alignment rebuilt')
         with self.diag.stage('align', stream='aligned/depth/image_raw'):
             out = stage.run(f.depth_mm, f.ir, f.rgb, f.ir_model, f.rgb_model, self.extrinsics)
+        if stage.rebuilt:
+            self.get_logger().info('calibration changed: alignment rebuilt')
         h = make_header(f.stamp, f.rgb_frame)
         self._send(self.pub_aligned['depth'], IMAGE,
                    image_message(out.depth_mm, DEPTH_ENCODING, h))
         self._send(self.pub_aligned['ir'], IMAGE, image_message(out.ir, f.ir_encoding, h))
         self._send(self.pub_aligned['rgbi'], IMAGE, image_message(out.rgbi, RGBI_ENCODING, h))
         self._send(self.pub_aligned_info, CAMERA_INFO, camera_info_message(f.rgb_model, h))
-        if self.pub_points.get_subscription_count() > 0 and stage.aligner is not None:
-            cloud = pack_point_cloud(stage.aligner.point_cloud(out.alignment), f.rgb, out.ir)
+        if self.pub_points.get_subscription_count() > 0:
+            cloud = pack_point_cloud(point_cloud(out.depth_mm, f.rgb_model), f.rgb, out.ir)
             self.pub_points.publish(point_cloud_to_msg(cloud, POINT_FIELDS, stamp=f.stamp,
                                                        frame_id=f.rgb_frame))
         self.diag_aligned.tick(f.stamp)
@@ -257,6 +266,19 @@ class Acquisition(CameraDriver):
 
     def matcher_config(self) -> MatcherConfig:
         return stage_from_params(MatcherConfig, self.p, exclude=NOT_NODE_PARAMS)
+
+    def _new_depth_stage(self, projector: Projector, reference: np.ndarray
+                         ) -> DepthStage | RemoteDepthStage:
+        if 'depth' in self.processes:
+            return RemoteDepthStage(self.processes['depth'], projector, reference,
+                                    self.matcher_config(), int(self.p['opencv_threads']))
+        return DepthStage(projector, reference, self.matcher_config())
+
+    def _new_align_stage(self, params: AlignParams) -> AlignStage | RemoteAlignStage:
+        if 'align' in self.processes:
+            return RemoteAlignStage(self.processes['align'], params,
+                                    int(self.p['opencv_threads']))
+        return AlignStage(params)
 
     def load_reference(self, values: dict[str, Any] | None = None) -> str:
         """(Re)load projector and reference; on failure keep what was loaded before."""
@@ -296,7 +318,8 @@ class Acquisition(CameraDriver):
         new = {**self.p, **own}
         try:
             config = stage_from_params(MatcherConfig, new, exclude=NOT_NODE_PARAMS)
-            align = AlignStage(stage_from_params(AlignParams, new))
+            align = stage_from_params(AlignParams, new)
+            align.validate()
         except StereofasError as exc:
             result.successful, result.reason = False, str(exc)
             return result
@@ -309,7 +332,8 @@ class Acquisition(CameraDriver):
         self.p.update(own)
         if self.depth_stage is not None and self.depth_stage.config != config:
             self.depth_stage = None
-        self.align_stage = align
+        if align != self.align_stage.params:
+            self.align_stage = self._new_align_stage(align)
         return result
 
     # -- recording ------------------------------------------------------------------------
@@ -384,6 +408,8 @@ class Acquisition(CameraDriver):
     def close(self) -> None:
         super().close()  # no more captures
         self.stages.close()
+        for process in self.processes.values():
+            process.close()
         if self.recording is not None:
             ok, msg = self.stop()
             (self.get_logger().info if ok else self.get_logger().error)(msg)

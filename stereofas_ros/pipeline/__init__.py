@@ -30,6 +30,8 @@ from stereofas_ros.pipeline.params import (
     PipelineParams,
     from_mapping,
 )
+from stereofas_ros.pipeline.remote_stages import RemoteAlignStage, RemoteDepthStage
+from stereofas_ros.pipeline.stage_process import StageProcess
 from stereofas_ros.pipeline.stage_threads import StageStats, StageThreads
 from stereofas_ros.pipeline.stages import (
     AlignStage,
@@ -66,6 +68,9 @@ __all__ = [
     'Level',
     'PipelineParams',
     'PixelFormat',
+    'RemoteAlignStage',
+    'RemoteDepthStage',
+    'StageProcess',
     'StageStats',
     'StageThreads',
     'StreamFigures',

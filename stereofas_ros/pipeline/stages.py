@@ -8,8 +8,10 @@ index maps) and rebuilds it only when the calibration of a frame changes.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -146,6 +148,10 @@ class DepthStage:
         check_model_size(model, result.depth_mm, 'depth')
         return result
 
+    def depth_mm(self, model: CameraModel, image: np.ndarray) -> np.ndarray:
+        """Only the depth (uint16 mm) of :meth:`run` (monocular)."""
+        return self.run(model, image).depth_mm
+
 
 class AlignStage:
     """Depth (IR frame) + IR + RGB -> aligned depth, IR and RGBI in the RGB frame."""
@@ -154,6 +160,7 @@ class AlignStage:
         self.params = params or AlignParams()
         self.params.validate()
         self.aligner: DepthToColor | None = None
+        self.rebuilt = False  # the last run rebuilt the aligner (a new calibration)
 
     def run(self, depth_mm: np.ndarray, ir: np.ndarray, rgb: np.ndarray, ir_model: CameraModel,
             rgb_model: CameraModel, T_rgb_from_ir: Extrinsics) -> AlignedFrame:
@@ -161,7 +168,7 @@ class AlignStage:
         rgb (Hc, Wc, 3) uint8 RGB of ``rgb_model``."""
         check_model_size(ir_model, depth_mm, 'depth')
         check_model_size(rgb_model, rgb, 'rgb')
-        self.prepare(ir_model, rgb_model, T_rgb_from_ir)
+        self.rebuilt = self.prepare(ir_model, rgb_model, T_rgb_from_ir)
         assert self.aligner is not None
         return align_frame(self.aligner, depth_mm, ir, rgb, self.params.ir_bits)
 
@@ -174,3 +181,42 @@ class AlignStage:
             return False
         self.aligner = DepthToColor(ir_model, rgb_model, T_rgb_from_ir, options)
         return True
+
+
+# -- the stages as servers of a pipeline.StageProcess (made in the child process) ------------
+
+
+def _opencv_threads(n: int) -> None:
+    if n:
+        import cv2
+
+        cv2.setNumThreads(int(n))
+
+
+def depth_server(projector: Projector, config: MatcherConfig, reference: np.ndarray,
+                 opencv_threads: int = 0) -> Callable[..., dict[str, np.ndarray]]:
+    """The monocular depth stage in a child process: ``speckle`` (H, W) and the IR ``model``
+    -> ``{'depth_mm': ...}``, as :meth:`DepthStage.run`."""
+    _opencv_threads(opencv_threads)
+    stage = DepthStage(projector, reference, config)
+
+    def run(speckle: np.ndarray, model: CameraModel) -> dict[str, np.ndarray]:
+        return {'depth_mm': stage.run(model, speckle).depth_mm}
+
+    return run
+
+
+def align_server(params: AlignParams, opencv_threads: int = 0) -> Callable[..., dict[str, Any]]:
+    """The align stage in a child process: the arguments of :meth:`AlignStage.run` ->
+    aligned ``depth_mm``, ``ir``, ``rgbi``, the alignment's ``source_index`` and ``rebuilt``
+    (:attr:`AlignStage.rebuilt`)."""
+    _opencv_threads(opencv_threads)
+    stage = AlignStage(params)
+
+    def run(depth_mm: np.ndarray, ir: np.ndarray, rgb: np.ndarray, ir_model: CameraModel,
+            rgb_model: CameraModel, T_rgb_from_ir: Extrinsics) -> dict[str, Any]:
+        out = stage.run(depth_mm, ir, rgb, ir_model, rgb_model, T_rgb_from_ir)
+        return {'depth_mm': out.depth_mm, 'ir': out.ir, 'rgbi': out.rgbi,
+                'source_index': out.alignment.source_index, 'rebuilt': stage.rebuilt}
+
+    return run

@@ -24,14 +24,16 @@ module owns the publisher and the message layout. A node (the separate ones, or 
 ``camera_driver: rgb/image_raw``), its hardware_id is the node's namespace (the camera), and its
 key-values are, as text: ``rate_hz``, ``expected_hz``, ``input_hz`` (of an input), ``count``,
 ``dropped``, ``latency_p50_ms``, ``latency_p95_ms``, ``stage_<name>_p50_ms``,
-``stage_<name>_p95_ms``, ``queue_<name>`` and ``cpu_percent`` (the process, % of one core); an
-unknown figure is ''. Once the node survived an unexpected error (``count_error``, from the
-runner), a status ``<node name>: errors`` carries ``errors``, ``errors_recent`` and
-``last_error``. Levels: see ``stereofas_ros.pipeline.health``.
+``stage_<name>_p95_ms``, ``queue_<name>`` and ``cpu_percent`` (the process with its stage
+processes, % of one core); an unknown figure is ''. Once the node survived an unexpected
+error (``count_error``, from the runner), a status ``<node name>: errors`` carries
+``errors``, ``errors_recent`` and ``last_error``. Levels: see ``stereofas_ros.pipeline.health``.
 """
 
 from __future__ import annotations
 
+import os
+import time
 from collections.abc import Callable, Mapping
 from contextlib import AbstractContextManager
 from typing import Any
@@ -44,6 +46,7 @@ from stereofas_ros.contract import DIAGNOSTICS_TOPIC
 from stereofas_ros.pipeline import Health, HealthReport, HealthRule, StreamFigures, StreamHealth
 from stereofas_ros.ros.conversions import ns_to_stamp
 from stereofas_ros.ros.params import Param
+from stereofas_ros.ros.probe import child_pids, cpu_seconds
 
 ERRORS_STATUS = 'errors'  # the status of the unexpected errors a node survived
 LATENCY_BUDGET_MS = 100.0  # the nodes' default: a frame older than this is late for a viewer
@@ -101,6 +104,12 @@ def array_from_report(report: HealthReport, node_name: str, hardware_id: str,
     return msg
 
 
+def process_tree_cpu_s() -> float:
+    """CPU seconds of this process and of its live children (the acquisition's stage
+    processes, ``pipeline.processes``)."""
+    return time.process_time() + sum(cpu_seconds(c) for c in child_pids(os.getpid()))
+
+
 class DiagnosticsPublisher:
     """Publishes the node's :class:`Health` on /diagnostics every ``period_s``; see the
     module docstring. ``hardware_id``: default the node's namespace."""
@@ -110,7 +119,8 @@ class DiagnosticsPublisher:
                  hardware_id: str | None = None, rule: HealthRule | None = None) -> None:
         self.node = node
         self.health = Health(rule or HealthRule(latency_budget_ms=float(latency_budget_ms)),
-                             wall=lambda: node.get_clock().now().nanoseconds)
+                             wall=lambda: node.get_clock().now().nanoseconds,
+                             process_clock=process_tree_cpu_s)
         self.hardware_id = node.get_namespace() if hardware_id is None else hardware_id
         self.pub = node.create_publisher(DiagnosticArray, DIAGNOSTICS_TOPIC, QoSProfile(
             depth=10, reliability=ReliabilityPolicy.RELIABLE))

@@ -82,12 +82,29 @@ class LatencyProbe:
         return out
 
 
+def child_pids(pid: int) -> list[int]:
+    """The live children of a process (of all its threads), from /proc."""
+    out: list[int] = []
+    try:
+        for tid in os.listdir(f'/proc/{pid}/task'):
+            with open(f'/proc/{pid}/task/{tid}/children') as f:
+                out += [int(c) for c in f.read().split()]
+    except OSError:  # gone meanwhile
+        pass
+    return out
+
+
 def cpu_seconds(pid: int) -> float:
-    """User + system CPU time of a process and its finished children (s), from /proc."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
+    """User + system CPU time of a process, its finished children and its live descendants
+    (the acquisition's stage processes) (s), from /proc."""
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            fields = f.read().rsplit(')', 1)[1].split()
+    except OSError:  # a descendant gone meanwhile
+        return 0.0
     ticks = os.sysconf('SC_CLK_TCK')
-    return sum(int(x) for x in fields[11:15]) / ticks
+    return sum(int(x) for x in fields[11:15]) / ticks + sum(
+        cpu_seconds(c) for c in child_pids(pid))
 
 
 class CpuMeter:

@@ -36,7 +36,8 @@ setup(
         (f'lib/{PACKAGE}', [f'scripts/lib/{n}' for n in AVAILABLE]),
     ],
     # rosbags: bag/mcapchunks.py patches the 0.11 writer's internals (others: plain writer).
-    install_requires=['numpy', 'opencv-python-headless', 'PyYAML', 'rosbags>=0.11,<0.12',
+    install_requires=['numpy', 'opencv-python-headless', 'numba', 'PyYAML',
+                      'rosbags>=0.11,<0.12',
                       'mcap>=1.6,<2', 'scikit-image',
                       # stereofas dataset: Dask campaigns, Parquet manifest, bar, charts
                       'dask', 'distributed', 'pyarrow', 'tqdm', 'matplotlib',

@@ -1,7 +1,8 @@
 """Depth-to-colour alignment (D2C, the paper's equation 11), the RGB+IR image, point clouds.
 
-Modules: d2c (DepthToColor, Alignment, D2COptions), projection (rays and the RGB
-projection it precomputes), holes (upsampling-hole footprints, small-hole fill), images
+Modules: d2c (DepthToColor, Alignment, D2COptions), projection (the rays it precomputes),
+kernels (its per-pixel loops, compiled by numba), holes (upsampling-hole footprints,
+small-hole fill), images
 (register_image, make_rgbi), cloud (point_cloud, pack_point_cloud), frame (align_frame,
 AlignedFrame).
 """

@@ -25,10 +25,11 @@ mapping with one gather (:func:`register_image`).
 
 Cost. What does not change per frame is precomputed when a :class:`DepthToColor` is built (the
 undistorted IR rays turned into the RGB frame, the same for pixel corners, the distortion
-polynomial with the focal lengths folded in). A frame then costs ~45 vectorised float32
-operations per depth pixel, run over blocks of ~32k pixels so the temporaries stay in cache,
-and one ``np.minimum.at`` z-buffer over 64-bit keys ``(z_mm << 32) | source_index``.
-Rebuild the aligner (or check :meth:`DepthToColor.matches`) when the calibration changes.
+polynomial with the focal lengths folded in). A frame then costs one compiled loop over the
+depth pixels for the projection (float32, numpy's arithmetic) and one for the z-buffer over
+64-bit keys ``(z_mm << 32) | source_index`` (:mod:`.kernels`, numba; no interpreter lock
+held), and the footprints' loop where they apply. Rebuild the aligner (or check
+:meth:`DepthToColor.matches`) when the calibration changes.
 """
 
 from __future__ import annotations
@@ -45,10 +46,7 @@ from stereofas_ros.align.cloud import point_cloud
 from stereofas_ros.align.holes import Footprints, fill_small_holes
 from stereofas_ros.align.images import register_image
 from stereofas_ros.align.projection import (
-    BLOCK,
-    RgbProjector,
     Shift,
-    normalised_coords,
     rays_in_rgb,
     undistorted_grid,
 )
@@ -146,7 +144,10 @@ class DepthToColor:
         pad = self._pad = fp.pad
         self._wp, self._hp = fp.wp, fp.hp
         # Centre projection: padded canvas coordinates, +0.5 so that truncation rounds.
-        self._proj = RgbProjector(rgb_model, pad + 0.5, pad + 0.5)
+        from stereofas_ros.align import kernels  # numba: only in a process that aligns
+
+        self._kernels = kernels
+        self._lens = kernels.lens_constants(rgb_model, pad + 0.5, pad + 0.5)
         # Raw depths whose RGB-frame Z falls outside [0.5, 65535.49] mm (the uint16 range)
         # are dropped; nearly never present, so the frame's range is checked first.
         t_mm = T_rgb_from_ir.t * 1000.0
@@ -155,13 +156,10 @@ class DepthToColor:
         cmax = float(c.max()) if c.size else 1.0
         self._d_min = max(1, math.ceil((0.5 - t_mm[2]) / cmin))
         self._d_max = min(65535, math.floor((65535.49 - t_mm[2]) / cmax))
-        # Keys (z_mm << 32) | source: the source word is fixed, z is written per frame.
+        # per frame: keys (z_mm << 32) | source, canvas cells, projected centres and Z + 0.5
         self._key = np.empty(n, np.int64)
-        words = self._key.view(np.int32)
-        lo_word, hi_word = (words[0::2], words[1::2]) if _LITTLE else (words[1::2], words[0::2])
-        lo_word[:] = np.arange(n, dtype=np.int32)
-        self._key_hi = hi_word
         self._pidx = np.empty(n, np.int64)
+        self._u, self._v, self._z = (np.empty(n, np.float32) for _ in range(3))
 
     # -- calibration ------------------------------------------------------------------------
 
@@ -258,40 +256,13 @@ class DepthToColor:
     def _direct(self, d: np.ndarray, keep_centres: bool = False) -> np.ndarray:
         """Forward-project every depth pixel and z-buffer it into the padded canvas (flat
         int64 keys). Points outside the padded canvas, and invalid ones (NaN coordinates),
-        are clamped onto its outer ring, which is cropped away."""
-        n = self._n
+        are clamped onto its outer ring, which is cropped away. ``keep_centres``: the
+        projected centres go to the footprints (their pass reads them)."""
         wp, hp = self._wp, self._hp
         canvas = np.full(wp * hp + 1, _EMPTY, np.int64)
-        m = min(BLOCK, n)
-        f32 = np.float32
-        x, y, w, den, u, v, t1, t2, t3 = (np.empty(m, f32) for _ in range(9))
-        ui, vi = np.empty(m, np.int32), np.empty(m, np.int32)
-        umax, vmax, zero, half = f32(wp - 0.5), f32(hp - 0.5), f32(0.0), f32(0.5)
-        proj, sh = self._proj, self._shift
-        for st in range(0, n, m):
-            e = min(st + m, n)
-            k = e - st
-            if k != m:
-                x, y, w, den, u, v, t1, t2, t3 = (a[:k] for a in (x, y, w, den, u, v, t1, t2, t3))
-                ui, vi = ui[:k], vi[:k]
-            db = d[st:e]
-            if keep_centres:
-                u, v = self._footprints.u[st:e], self._footprints.v[st:e]
-            normalised_coords(db, self._rays.block(st, e), sh, x, y, w, den)
-            proj(x, y, u, v, t1, t2, t3)
-            # clamp into the padded canvas (NaN -> 0); truncation rounds (+0.5 is in cx, cy)
-            np.fmax(u, zero, out=u)
-            np.fmin(u, umax, out=u)
-            np.fmax(v, zero, out=v)
-            np.fmin(v, vmax, out=v)
-            np.copyto(ui, u, casting='unsafe')
-            np.copyto(vi, v, casting='unsafe')
-            pidx = self._pidx[st:e]
-            np.multiply(vi, wp, out=pidx)
-            np.add(pidx, ui, out=pidx)
-            # z in the RGB frame, rounded: trunc(d (C + tz w) + 0.5), the key's high word
-            np.multiply(den, db, out=den)
-            np.add(den, half, out=den)
-            np.copyto(self._key_hi[st:e], den, casting='unsafe')
-            np.minimum.at(canvas, pidx, self._key[st:e])
+        u, v = (self._footprints.u, self._footprints.v) if keep_centres else (self._u, self._v)
+        r, sh, f32 = self._rays, self._shift, np.float32
+        self._kernels.project(d, r.a, r.b, r.c, sh.tx, sh.ty, sh.tz, self._lens, True,
+                              f32(wp - 0.5), f32(hp - 0.5), u, v, self._z)
+        self._kernels.zbuffer(u, v, self._z, wp, canvas, self._key, self._pidx)
         return canvas

@@ -9,7 +9,7 @@ import math
 import cv2
 import numpy as np
 
-from stereofas_ros.align.projection import BLOCK, Rays, RgbProjector, Shift, normalised_coords
+from stereofas_ros.align.projection import Rays, Shift
 from stereofas_ros.camera import CameraModel
 
 _MAX_FOOTPRINT_HALF = 8.0  # px: footprints are clipped to this half size
@@ -31,7 +31,8 @@ class Footprints:
     corner offsets (see :meth:`_footprint_pixels`); reach (px): how far a footprint can
     reach; pad, wp, hp: the padding and size of the aligner's canvas, so that footprints
     never leave it; u, v: (N,) float32 projected centres (padded canvas coordinates + 0.5),
-    written by the aligner's direct pass (empty when F = 0).
+    written by the aligner's direct pass (empty when F = 0). The loops are compiled
+    (:mod:`.kernels`, imported here: numba only in a process that aligns).
     """
 
     def __init__(self, ir_model: CameraModel, rgb_model: CameraModel, rays: Rays,
@@ -39,8 +40,11 @@ class Footprints:
         self._w = ir_model.width
         self._n = ir_model.width * ir_model.height
         self._rgb_shape = rgb_model.height, rgb_model.width
+        from stereofas_ros.align import kernels
+
+        self._kernels = kernels
         self._rays, self._corner_rays, self._shift = rays, corner_rays, shift
-        self._proj = RgbProjector(rgb_model, 0.0, 0.0)
+        self._lens = kernels.lens_constants(rgb_model, 0.0, 0.0)
         # Which depth pixels' footprints can reach an RGB pixel centre other than their direct
         # hit (extent >= 0.5 px from the projected centre), and how far (reach, px).
         self.idx, self.table, half = self._footprint_pixels()
@@ -65,16 +69,16 @@ class Footprints:
         depth pixels ``idx`` (flat) at depths d (mm, float32), inner RGB pixel coordinates."""
         k = idx.size
         f32 = np.float32
-        tmp = [np.empty(k, f32) for _ in range(7)]
+        z = np.empty(k, f32)
         w = self._w
         tl = idx + idx // w  # top-left corner index in the (H + 1) x (W + 1) corner grid
+        sh = self._shift
         out = []
         for rays in (self._rays.take(idx), self._corner_rays.take(tl),
                      self._corner_rays.take(tl + (w + 2))):
-            x, y, ww, den = tmp[:4]
-            normalised_coords(d, rays, self._shift, x, y, ww, den)
             u, v = np.empty(k, f32), np.empty(k, f32)
-            self._proj(x, y, u, v, *tmp[4:7])
+            self._kernels.project(d, rays.a, rays.b, rays.c, sh.tx, sh.ty, sh.tz, self._lens,
+                                  False, f32(0.0), f32(0.0), u, v, z)
             out.append((u, v))
         (u, v), tl_uv, br_uv = out
         return u, v, tl_uv, br_uv
@@ -126,20 +130,11 @@ class Footprints:
         r_near = self._reach_at(d)
         near = cv2.dilate(holes, np.ones((2 * r_near + 1, 2 * r_near + 1), np.uint8)).ravel()
         # invalid depth sits on the canvas' outer ring, never near a hole
-        fp = self.idx
-        pos = np.flatnonzero(near[pidx[fp]])
-        if pos.size == 0:
-            return
-        targets = np.append(holes.ravel(), np.uint8(0)).view(bool)  # + the dummy cell
-        if fp.size == self._n and pos.size > 0.5 * fp.size:
-            # every pixel can splat and most are near a hole (the RGB camera samples more
-            # finely everywhere): contiguous slices instead of gathers
-            blocks: list[np.ndarray | slice] = [
-                slice(st, min(st + BLOCK, fp.size)) for st in range(0, fp.size, BLOCK)]
-        else:
-            blocks = [pos[st:st + BLOCK] for st in range(0, pos.size, BLOCK)]
-        for b in blocks:
-            self._splat(b, d, targets, canvas, key)
+        f32 = np.float32
+        self._kernels.splat_footprints(
+            self.idx, self.table, d, self.u, self.v, key, pidx, near, holes.ravel(), canvas,
+            self.reach, self.wp, self.hp, f32(0.5 + _FOOTPRINT_MARGIN),
+            f32(_FOOTPRINT_MARGIN - 0.5))
 
     def _reach_at(self, d: np.ndarray) -> int:
         """How many cells from its own direct hit a footprint of this frame can cover.
@@ -152,57 +147,6 @@ class Footprints:
         nearest = int(np.min(d, where=d > 0, initial=np.iinfo(np.uint16).max))
         half = self._far_max + self._slope_max / max(nearest, 1)
         return min(self.reach, math.floor(half + _FOOTPRINT_MARGIN + 0.5 + 1e-3))
-
-    def _splat(self, pos: np.ndarray | slice, d: np.ndarray, targets: np.ndarray,
-               canvas: np.ndarray, keys: np.ndarray) -> None:
-        """Z-buffer the footprints of the depth pixels ``idx[pos]`` into the flat
-        padded canvas at the cells where ``targets`` is set (its last cell is a dummy).
-        Invalid depth pixels in a slice are harmless: their centres sit on the outer ring."""
-        r, wp, hp = self.reach, self.wp, self.hp
-        dummy = targets.size - 1
-        f32 = np.float32
-        if isinstance(pos, slice):  # idx is the identity
-            cand = pos
-            tab = self.table[:, pos]
-            off = tab[:4].copy()
-            uc, vc, key = self.u[pos], self.v[pos], keys[pos]
-        else:
-            cand = self.idx[pos]
-            tab = self.table
-            off = np.stack([np.take(tab[i], pos) for i in range(4)])
-            tab = np.stack([np.take(tab[i], pos) for i in range(4, 8)])
-            uc, vc, key = (np.take(a, cand) for a in (self.u, self.v, keys))
-        w = np.divide(f32(1.0), d[cand], dtype=f32)
-        off += tab[-4:] * w  # corner offsets at this depth
-        span = f32(2 * r + 1)
-        spans = []
-        # centres are in padded coordinates + 0.5: first = ceil(u - 0.5 + lo - margin)
-        for c, a, b, top in ((uc, off[0], off[2], wp), (vc, off[1], off[3], hp)):
-            first = np.fmin(a, b)
-            first += c
-            first -= f32(0.5 + _FOOTPRINT_MARGIN)
-            np.ceil(first, out=first)
-            end = np.fmax(a, b)
-            end += c
-            end += f32(_FOOTPRINT_MARGIN - 0.5)
-            np.ceil(end, out=end)
-            end -= first
-            np.clip(first, f32(0.0), f32(top - 2 * r - 2), out=first)  # NaN stays NaN
-            np.clip(end, f32(0.0), span, out=end)
-            spans.append((first, end))
-        (x0, nx), (y0, ny) = spans
-        lin0 = y0 * f32(wp) + x0  # exact in float32 below 2^24 cells
-        cnt_x = int(np.nanmax(nx, initial=0.0))
-        cnt_y = int(np.nanmax(ny, initial=0.0))
-        ok = np.empty(nx.shape, bool)
-        for oy in range(cnt_y):
-            in_y = ny > oy
-            for ox in range(cnt_x):
-                np.greater(nx, ox, out=ok)  # False for NaN
-                ok &= in_y
-                t = np.where(ok, lin0 + f32(oy * wp + ox), f32(dummy)).astype(np.int64)
-                t = np.where(targets[t], t, dummy)
-                np.minimum.at(canvas, t, key)
 
 
 def fill_small_holes(depth: np.ndarray, src: np.ndarray, max_area: int

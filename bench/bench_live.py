@@ -8,7 +8,8 @@ after the other in the same run, each recording a session while an external raw 
 
 Figures per graph: the rate of every stream in the bag against the set fps, the drops the
 recording counted, stamp-to-receive latency at the viewer (p50/p95/p99), the CPU of every
-project process together (cores), and with --soak: RSS and open fds sampled every 10 s
+project process together (cores), and with --soak: RSS and open fds (of each process with its
+stage processes) sampled every 10 s
 (growth after the first minute) and the machine's page cache (a recording drops its pages
 after each fsync: the cache stays flat). The synthetic source plays a pre-rendered loop
 (synthetic.loop_frames), so the figures show what the pipeline costs with a real sensor.
@@ -45,9 +46,14 @@ def page_cache_mb() -> tuple[float, float]:
 
 
 def rss_fds(pid: int) -> tuple[int, int]:
+    """RSS (bytes) and open fds of a process with its children (the stage processes)."""
+    from stereofas_ros.ros.probe import child_pids
+
     with open(f'/proc/{pid}/status') as f:
         rss = next(int(line.split()[1]) for line in f if line.startswith('VmRSS:'))
-    return rss * 1024, len(os.listdir(f'/proc/{pid}/fd'))
+    own = rss * 1024, len(os.listdir(f'/proc/{pid}/fd'))
+    children = [rss_fds(c) for c in child_pids(pid)]
+    return own[0] + sum(c[0] for c in children), own[1] + sum(c[1] for c in children)
 
 
 def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:

@@ -137,6 +137,27 @@ def test_a_child_that_died_is_started_again_as_it_was_initialised(frames):
         proc.close()
 
 
+def test_a_child_that_hangs_is_killed_and_started_again(frames, monkeypatch):
+    rig, projector, reference, caps = frames
+    from stereofas_ros.pipeline import stage_process
+
+    monkeypatch.setattr(stage_process, 'ANSWER_TIMEOUT_S', 1.0)
+    proc = StageProcess('depth')
+    try:
+        depth = RemoteDepthStage(proc, projector, reference, MatcherConfig())
+        pid = proc.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGSTOP)  # a child that never answers
+        with pytest.raises(StereofasError, match=r'no answer within 1 s \(killed\)'):
+            depth.depth_mm(rig.ir, caps[0].speckle)
+        assert not Path(f'/proc/{pid}').exists()  # killed and reaped
+        monkeypatch.setattr(stage_process, 'ANSWER_TIMEOUT_S', 30.0)  # a loaded machine
+        assert depth.depth_mm(rig.ir, caps[0].speckle).shape == (400, 640)
+        assert proc.pid not in (None, pid)
+    finally:
+        proc.close()
+
+
 def test_a_larger_stream_after_a_smaller_one(frames):
     """Re-initialised for the sensor's 1280x800 (the buffers grow) after 640x400."""
     rig, projector, reference, caps = frames

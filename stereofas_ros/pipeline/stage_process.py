@@ -16,7 +16,8 @@ what it returned with the frame's arrays (read-only views of the shared buffer, 
 the call) and keyword arguments, and gets back a dict whose
 arrays come through shared memory (copied: they outlive the next call) and whose other values
 are pickled. An exception in the child is raised in the parent (its message kept); a child
-that died is started again, and initialised as before, at the next call.
+that died, or did not answer within ``ANSWER_TIMEOUT_S`` (killed), is started again, and
+initialised as before, at the next call.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline.shared_arrays import Layout, ReadBuffer, WriteBuffer
 
 MAX_MESSAGE = 1 << 20  # bytes of one pickled message (layouts, models, small values)
+ANSWER_TIMEOUT_S = 30.0  # a child that does not answer a request within this is killed
 CHILD = ('import sys; from stereofas_ros.pipeline.stage_process import main;'
          ' sys.exit(main(sys.argv[1:]))')
 Server = Callable[..., Mapping[str, Any]]
@@ -85,6 +87,7 @@ class StageProcess:
                                           pass_fds=[child.fileno()], stdin=subprocess.DEVNULL)
         finally:
             child.close()
+        parent.settimeout(ANSWER_TIMEOUT_S)
         self._sock = parent
         self._to_child.close()  # a new child: every buffer is sent again
         self._from_child.close()
@@ -108,15 +111,22 @@ class StageProcess:
                  kwargs: Mapping[str, Any]) -> dict[str, Any]:
         assert self._sock is not None
         layout, fd = self._to_child.pack(arrays)
+        hung = False
         try:
             _send(self._sock, (kind, what, layout, dict(kwargs)), fd)
             reply = _receive(self._sock, self._from_child)
+        except TimeoutError:
+            reply, hung = None, True
+            assert self._proc is not None
+            self._proc.kill()
         except OSError:
             reply = None
         if reply is None:
             code = self._stop()
-            raise StereofasError(f'expected the {self.name} process to answer, got its end'
-                                 f' (exit code {code}); it starts again at the next frame')
+            got = (f'no answer within {ANSWER_TIMEOUT_S:g} s (killed)' if hung
+                   else f'its end (exit code {code})')
+            raise StereofasError(f'expected the {self.name} process to answer, got {got};'
+                                 ' it starts again at the next frame')
         status, payload = reply
         if status == 'error':
             raise payload

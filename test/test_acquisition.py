@@ -49,7 +49,7 @@ def _images(bag, topic: str) -> dict[int, np.ndarray]:
     return out
 
 
-@pytest.fixture(scope='module', params=['depth', 'depth,align', 'none'])
+@pytest.fixture(scope='module', params=['depth,align', 'depth', 'none'])
 def session(request, tmp_path_factory):
     """A session recorded by the acquisition node through recorder/start and recorder/stop,
     and what a raw subscriber received meanwhile; its stages in child processes

@@ -69,7 +69,7 @@ from stereofas_ros.session import SessionWriter
 
 ALIGN_SPECS = stage_params(AlignParams)
 DEPTH_FILES = ('projector_file', 'reference', 'baseline_m', 'z0_m')
-PROCESS_CHOICES = ('depth', 'depth,align', 'align', 'none')
+PROCESS_CHOICES = ('depth,align', 'depth', 'align', 'none')
 OWN_SPECS = (
     *(DEPTH_SPECS[n] for n in (*DEPTH_FILES, 'opencv_threads')),
     *MATCHER_SPECS,
@@ -77,7 +77,7 @@ OWN_SPECS = (
     *RECORDING_SPECS,
     Param('pipeline.queue_size', 2, 'frames waiting at each stage at most (a slow stage drops'
           ' the oldest, counted)', read_only=True, range=(1, 30)),
-    Param('pipeline.processes', 'depth', 'stages that run in a child process of their'
+    Param('pipeline.processes', 'depth,align', 'stages that run in a child process of their'
           " own (out of this process's interpreter lock, frames in shared memory); the others"
           ' run in threads of this process', read_only=True, choices=PROCESS_CHOICES),
 )

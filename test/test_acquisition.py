@@ -152,11 +152,13 @@ def test_depth_and_alignment_equal_the_separate_nodes_pipeline(session, tmp_path
     assert compared >= 20
 
 
+@pytest.mark.parametrize('processes', ['depth,align', 'none'])
 def test_a_pushed_ir_calibration_and_live_parameters_reach_the_stages(ros_context, spinner,
-                                                                     tmp_path):
+                                                                     tmp_path, processes):
     """In process: ir/set_camera_info (what calibration_service calls) changes the IR model
-    that depth/camera_info carries and the aligner is rebuilt with; a live matcher parameter
-    reaches the depth stage; a bad one is refused with the matcher's reason."""
+    that depth/camera_info carries and the aligner is rebuilt with (in its child process or
+    in this one); a live matcher parameter reaches the depth stage; a bad one is refused with
+    the matcher's reason."""
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import CameraInfo
     from sensor_msgs.srv import SetCameraInfo
@@ -167,6 +169,7 @@ def test_a_pushed_ir_calibration_and_live_parameters_reach_the_stages(ros_contex
 
     acq = spinner.add(Acquisition(context=ros_context, parameter_overrides=[
         Parameter('fps', value=10.0), Parameter('synthetic.loop_frames', value=4),
+        Parameter('pipeline.processes', value=processes),
         Parameter('rgb.camera_info_url', value=str(tmp_path / 'rgb.yaml')),
         Parameter('ir.camera_info_url', value=str(tmp_path / 'ir.yaml'))]))
     probe = spinner.add(Node('probe', context=ros_context))
@@ -174,6 +177,17 @@ def test_a_pushed_ir_calibration_and_live_parameters_reach_the_stages(ros_contex
     probe.create_subscription(CameraInfo, '/camera/depth/camera_info', infos.append,
                               QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     assert wait_until(lambda: len(infos) > 2, 20.0)
+    stage = acq.align_stage
+    rebuilt: list[bool] = []
+    run = stage.run
+
+    def watched(*args):  # the stage's own flag, for every frame
+        out = run(*args)
+        rebuilt.append(stage.rebuilt)
+        return out
+
+    stage.run = watched
+    assert wait_until(lambda: len(rebuilt) > 2, 20.0)
     model = acq.models['ir']
     new = type(model)(Intrinsics(model.intrinsics.fx * 1.01, model.intrinsics.fy,
                                  model.intrinsics.cx, model.intrinsics.cy, model.width,
@@ -182,9 +196,11 @@ def test_a_pushed_ir_calibration_and_live_parameters_reach_the_stages(ros_contex
     assert client.wait_for_service(timeout_sec=10.0)
     fut = client.call_async(SetCameraInfo.Request(camera_info=camera_info_from_model(new)))
     assert wait_until(fut.done, 10.0) and fut.result().success, fut.result()
+    seen = len(rebuilt)
     assert wait_until(lambda: infos and infos[-1].k[0] == new.intrinsics.fx, 10.0)
-    assert wait_until(lambda: acq.align_stage.aligner is not None
-                      and acq.align_stage.aligner.ir_model.intrinsics == new.intrinsics, 10.0)
+    assert wait_until(lambda: any(rebuilt[seen:]), 10.0)  # rebuilt for the new model
+    if processes == 'none':
+        assert stage.aligner is not None and stage.aligner.ir_model.intrinsics == new.intrinsics
     ok = acq.set_parameters([Parameter('block_size', value=13)])[0]
     assert ok.successful, ok.reason
     assert wait_until(lambda: acq.depth_stage is not None

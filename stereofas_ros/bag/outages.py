@@ -34,6 +34,11 @@ class Outage:
     def seconds(self) -> float:
         return (self.end_ns - self.start_ns) / 1e9
 
+    def describe(self) -> str:
+        """The one line a recorder logs when it ends."""
+        return (f'outage on {self.topic}: {self.seconds:.2f} s ({self.cause}), about'
+                f' {self.missed} messages missing')
+
     def as_dict(self) -> dict[str, Any]:
         return {'topic': self.topic, 'start_ns': self.start_ns, 'end_ns': self.end_ns,
                 'seconds': round(self.seconds, 3), 'missed': self.missed, 'cause': self.cause}

@@ -26,6 +26,7 @@ from sensor_msgs.msg import CameraInfo, Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from stereofas_ros.align import POINT_FIELDS, pack_point_cloud, point_cloud
+from stereofas_ros.bag import Outage
 from stereofas_ros.camera import CameraModel, Extrinsics, Projector
 from stereofas_ros.contract import (
     CAMERA_INFO,
@@ -62,7 +63,7 @@ from stereofas_ros.ros.conversions import (
 from stereofas_ros.ros.inprocess_recording import InProcessRecording
 from stereofas_ros.ros.newest_extrinsics import NewestExtrinsics
 from stereofas_ros.ros.params import Param, check_update
-from stereofas_ros.ros.recording import METADATA, RECORDING_SPECS, open_session
+from stereofas_ros.ros.recording import METADATA, OUTAGE_SPEC, RECORDING_SPECS, open_session
 from stereofas_ros.ros.runner import run_node
 from stereofas_ros.ros.stage_params import stage_from_params, stage_params
 from stereofas_ros.session import SessionWriter
@@ -75,6 +76,7 @@ OWN_SPECS = (
     *MATCHER_SPECS,
     *ALIGN_SPECS,
     *RECORDING_SPECS,
+    OUTAGE_SPEC,
     Param('pipeline.queue_size', 2, 'frames waiting at each stage at most (a slow stage drops'
           ' the oldest, counted)', read_only=True, range=(1, 30)),
     Param('pipeline.processes', 'depth,align', 'stages that run in a child process of their'
@@ -359,7 +361,8 @@ class Acquisition(CameraDriver):
                                        self._describe_session)
         except (StereofasError, OSError) as exc:
             return False, f'cannot start a session: {exc}'
-        rec = InProcessRecording(writer, bag, self.stage_drops(), self._on_write_error)
+        rec = InProcessRecording(writer, bag, self.stage_drops(), self._on_write_error,
+                                 self.p['outage.periods'], self._on_outage)
         ext = serialize_message(transform_from_extrinsics(self.extrinsics,
                                                           stamp=max(self._newest.stamp, 0)))
         # queued: a failed write of it ends the session as any other (_on_write_error)
@@ -375,6 +378,9 @@ class Acquisition(CameraDriver):
         if rec is None:
             return False, 'not recording'
         return rec.finish(self.stage_drops(), reason)
+
+    def _on_outage(self, gap: Outage) -> None:  # a gap is data: logged, kept in session.yaml
+        self.get_logger().warning(gap.describe())
 
     def _write_failed(self, topic: str, exc: BaseException) -> None:
         """The session ends at a failed write, with what was written kept (``stereofas bag

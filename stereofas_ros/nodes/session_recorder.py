@@ -16,7 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
 
-from stereofas_ros.bag import OUTAGE_PERIODS, BagWriter, OutageTracker, SequenceTracker
+from stereofas_ros.bag import BagWriter, OutageTracker, SequenceTracker
 from stereofas_ros.bag import make_qos as bag_qos
 from stereofas_ros.contract import (
     CAMERA_INFO,
@@ -32,6 +32,8 @@ from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos
 from stereofas_ros.ros.pipeline_watch import PipelineWatch
 from stereofas_ros.ros.recording import (
     METADATA,
+    NO_OUTAGE,
+    OUTAGE_SPEC,
     RECORDING_SPECS,
     RIG_DIR_SPEC,
     open_session,
@@ -52,9 +54,7 @@ SPECS = [
           read_only=True),
     Param('pipeline.align_node', 'd2c_aligner', 'the alignment node whose stage parameters'
           ' session.yaml records (empty: none)', read_only=True),
-    Param('outage.periods', float(OUTAGE_PERIODS), 'a topic silent for more than this many'
-          " of its publisher's periods is an outage (a publisher restart when another one goes"
-          ' on), kept in session.yaml', read_only=True, range=(2.0, 1000.0)),
+    OUTAGE_SPEC,
     *qos_params('qos', 'best_effort', depth=10),
     *diagnostics_params(),
 ]
@@ -131,14 +131,13 @@ class SessionRecorder(Node):
         stats = s.bag.stats
         drops = s.seq.summary()
         gaps = s.outages.summary()
-        no_gap = {'outages': 0, 'missed': 0, 'outage_s': 0.0}
         try:
             s.bag.close()
             topics: dict[str, dict[str, Any]] = {t: {
                 'type': s.bag.topics[t], 'count': stats[t].count,
                           'dropped': drops.get(t, {}).get('dropped', 0),
                           'first_ns': stats[t].first_ns, 'last_ns': stats[t].last_ns,
-                          **gaps.get(t, no_gap)}
+                          **gaps.get(t, NO_OUTAGE)}
                       for t in s.bag.topics}
             self._record_pipeline(s.writer)
             s.writer.finish(topics, **stop_section(reason),
@@ -229,8 +228,7 @@ class SessionRecorder(Node):
         now_ns = self.get_clock().now().nanoseconds
         gap = s.outages.observe(topic, now_ns, key)
         if gap is not None:  # a gap is data: logged, and kept in session.yaml at the stop
-            self.get_logger().warning(f'outage on {topic}: {gap.seconds:.2f} s ({gap.cause}),'
-                                      f' about {gap.missed} messages missing')
+            self.get_logger().warning(gap.describe())
         rx = self.diag_rx.get(topic)
         if rx is not None:
             rx[0].tick(cdr_header_stamp_ns(data) if rx[1] else None)

@@ -10,7 +10,7 @@ from functools import partial
 from pathlib import Path
 from typing import Any
 
-from stereofas_ros.bag import BagWriter
+from stereofas_ros.bag import OUTAGE_PERIODS, BagWriter
 from stereofas_ros.camera import RIG_FILES, default_rig_dir, load_projector
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.params import Param
@@ -39,6 +39,11 @@ RECORDING_SPECS = [
 ]
 RIG_DIR_SPEC = Param('calibration.rig_dir', '', 'rig folder whose files are copied into the'
                      ' session; empty: the shipped default')
+OUTAGE_SPEC = Param('outage.periods', float(OUTAGE_PERIODS), 'a topic silent for more than this'
+                    " many of its publisher's periods is an outage (a publisher restart when"
+                    ' another one goes on), kept in session.yaml', read_only=True,
+                    range=(2.0, 1000.0))
+NO_OUTAGE = {'outages': 0, 'missed': 0, 'outage_s': 0.0}  # a topic's figures without one
 
 
 def session_metadata(p: Mapping[str, Any]) -> SessionMetadata:

@@ -117,3 +117,39 @@ def test_repair_completes_session_yaml(tmp_path, capsys):
     assert counts['/camera/rgb/camera_info'] >= 1 and sum(counts.values()) >= 6
     assert main(['bag', 'repair', str(bag)]) == 0  # a second repair leaves it as it is
     assert 'completed' not in capsys.readouterr().out
+
+
+def test_the_acquisitions_in_process_recording_keeps_its_outages(tmp_path):
+    """The one-process acquisition's recording (ros.InProcessRecording): a stream that stalls
+    for 2 s at 30 Hz is an outage in session.yaml, as session_recorder's are; the others
+    have zeros."""
+    from rclpy.serialization import serialize_message
+
+    from stereofas_ros.contract import IMAGE
+    from stereofas_ros.ros.inprocess_recording import InProcessRecording
+    from stereofas_ros.session import SessionMetadata, SessionWriter
+
+    writer = SessionWriter.new_session(tmp_path / 'sessions', SessionMetadata.create(
+        subject_id='gap-01', attack_type='live'))
+    writer.write_yaml()
+    now = [0]
+    seen = []
+    rec = InProcessRecording(writer, writer.open_bag(), {'raw': 0, 'depth': 0, 'aligned': 0},
+                             lambda topic, exc: None, 5.0, seen.append, clock=lambda: now[0])
+    raw = serialize_message(numpy_to_image(np.zeros((4, 4), np.uint8), 'mono8', stamp=1,
+                                           frame_id='ir'))
+    t0 = 1_800_000_000 * 10**9
+    for i in range(90):  # 3 s at 30 Hz, the depth stream silent from 1 s to 3 s
+        now[0] = t0 + i * 33_333_333
+        rec.write('/camera/rgb/image_raw', IMAGE, raw)
+        if i < 30 or i == 89:
+            rec.write('/camera/depth/image_raw', IMAGE, raw)
+    ok, msg = rec.finish({'raw': 0, 'depth': 0, 'aligned': 0})
+    assert ok, msg
+    assert [(o.topic, o.cause) for o in seen] == [('/camera/depth/image_raw', 'silent')]
+    meta, extra = read_session_yaml(writer.folder)
+    depth = extra['topics']['/camera/depth/image_raw']
+    assert depth['count'] == 31 and depth['outages'] == 1 and depth['missed'] == 59  # frames 30-88
+    assert depth['outage_s'] == pytest.approx(2.0, abs=0.001)
+    assert extra['topics']['/camera/rgb/image_raw']['outages'] == 0
+    assert [o['topic'] for o in extra['outages']] == ['/camera/depth/image_raw']

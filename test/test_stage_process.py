@@ -105,36 +105,39 @@ def test_depth_and_align_in_a_child_equal_the_stages_here(frames):
             proc.close()
 
 
-def test_an_error_in_the_child_is_raised_here_and_the_child_goes_on(frames):
-    rig, projector, reference, caps = frames
+@pytest.fixture
+def remote_depth(frames):
+    """A depth process, initialised with the paper rig's reference, and its stage."""
+    _, projector, reference, _ = frames
     proc = StageProcess('depth')
     try:
-        depth = RemoteDepthStage(proc, projector, reference, MatcherConfig())
-        with pytest.raises(StereofasError, match='reference size 640x400, got 640x100'):
-            depth.depth_mm(rig.ir, caps[0].speckle[:100])
-        assert depth.depth_mm(rig.ir, caps[0].speckle).shape == (400, 640)
-        with pytest.raises(StereofasError, match="server factory 'module:function'"):
-            proc.init('stereofas_ros.pipeline.stages:no_such_server')
+        yield proc, RemoteDepthStage(proc, projector, reference, MatcherConfig())
     finally:
         proc.close()
 
 
-def test_a_child_that_died_is_started_again_as_it_was_initialised(frames):
-    rig, projector, reference, caps = frames
-    proc = StageProcess('depth')
-    try:
-        depth = RemoteDepthStage(proc, projector, reference, MatcherConfig())
-        first = depth.depth_mm(rig.ir, caps[0].speckle)
-        pid = proc.pid
-        assert pid is not None
-        os.kill(pid, signal.SIGKILL)
-        with pytest.raises(StereofasError, match=r'exit code -9\); it starts again'):
-            depth.depth_mm(rig.ir, caps[0].speckle)
-        again = depth.depth_mm(rig.ir, caps[0].speckle)  # a new child, the same reference
-        assert proc.pid not in (None, pid)
-        np.testing.assert_array_equal(again, first)
-    finally:
-        proc.close()
+def test_an_error_in_the_child_is_raised_here_and_the_child_goes_on(frames, remote_depth):
+    rig, caps = frames[0], frames[3]
+    proc, depth = remote_depth
+    with pytest.raises(StereofasError, match='reference size 640x400, got 640x100'):
+        depth.depth_mm(rig.ir, caps[0].speckle[:100])
+    assert depth.depth_mm(rig.ir, caps[0].speckle).shape == (400, 640)
+    with pytest.raises(StereofasError, match="server factory 'module:function'"):
+        proc.init('stereofas_ros.pipeline.stages:no_such_server')
+
+
+def test_a_child_that_died_is_started_again_as_it_was_initialised(frames, remote_depth):
+    rig, caps = frames[0], frames[3]
+    proc, depth = remote_depth
+    first = depth.depth_mm(rig.ir, caps[0].speckle)
+    pid = proc.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    with pytest.raises(StereofasError, match=r'exit code -9\); it starts again'):
+        depth.depth_mm(rig.ir, caps[0].speckle)
+    again = depth.depth_mm(rig.ir, caps[0].speckle)  # a new child, the same reference
+    assert proc.pid not in (None, pid)
+    np.testing.assert_array_equal(again, first)
 
 
 def test_a_child_that_hangs_is_killed_and_started_again(frames, monkeypatch):

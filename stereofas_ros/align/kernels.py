@@ -26,7 +26,6 @@ from stereofas_ros.camera import CameraModel, DistortionModel
 
 # lens constants, float32: Horner numerator (fx k3, fx k2, fx k1) and denominator (k6, k5,
 # k4), fx, sy = fy / fx, cx, cy, 2 fx p1, 2 fx p2, fx p1, fx p2, rational (1.0 / 0.0)
-N_LENS = 15
 INT32_MIN = -2147483648
 
 

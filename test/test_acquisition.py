@@ -53,7 +53,7 @@ def _images(bag, topic: str) -> dict[int, np.ndarray]:
 def session(request, tmp_path_factory):
     """A session recorded by the acquisition node through recorder/start and recorder/stop,
     and what a raw subscriber received meanwhile; its stages in child processes
-    (``pipeline.processes``: the default, both, none)."""
+    (``pipeline.processes``: both, the default; depth only; none)."""
     import rclpy
 
     out = tmp_path_factory.mktemp('acq')

@@ -10,8 +10,9 @@ Figures per graph: the rate of every stream in the bag against the set fps, the 
 recording counted, stamp-to-receive latency at the viewer (p50/p95/p99), the CPU of every
 project process together (cores), and with --soak: RSS and open fds (of each process with its
 stage processes) sampled every 10 s (growth after the first minute) and the machine's page
-cache (a recording drops its pages after each fsync: the cache stays flat). The synthetic source plays a pre-rendered loop
-(synthetic.loop_frames), so the figures show what the pipeline costs with a real sensor.
+cache (a recording drops its pages after each fsync: the cache stays flat). The synthetic
+source plays a pre-rendered loop (synthetic.loop_frames), so the figures show what the
+pipeline costs with a real sensor.
 Targets (issue 10, 2 cores): >= 29.7 fps on every stream, 0 drops, aligned latency p95 < 40 ms
 and p99 < 60 ms, <= 1.2 cores; 1280x800: >= 15 fps, p95 < 100 ms.
 """

@@ -4,7 +4,8 @@ after the other in the same run, each recording a session while an external raw 
 
     python bench/bench_live.py [--seconds 60] [--graphs one-process separate]
                                [--ir 640x400 --rgb 640x480] [--fps 30] [--loop-frames 60]
-                               [--soak 600] [--out bench/results/live.json]
+                               [--soak 600 [--session-seconds 60]] [--no-record]
+                               [--out bench/results/live.json]
 
 Figures per graph: the rate of every stream in the bag against the set fps, the drops the
 recording counted, stamp-to-receive latency at the viewer (p50/p95/p99), the CPU of every
@@ -12,7 +13,9 @@ project process together (cores), and with --soak: RSS and open fds (of each pro
 stage processes) sampled every 10 s (growth after the first minute) and the machine's page
 cache (a recording drops its pages after each fsync: the cache stays flat). The synthetic
 source plays a pre-rendered loop (synthetic.loop_frames), so the figures show what the
-pipeline costs with a real sensor.
+pipeline costs with a real sensor. A soak with recording records ~80 GB in 10 minutes:
+``--session-seconds`` records it as sessions one after another (each deleted once read), as an
+operator records short sessions; RSS and fds are then sampled across the stops and starts.
 Targets (issue 10, 2 cores): >= 29.7 fps on every stream, 0 drops, aligned latency p95 < 40 ms
 and p99 < 60 ms, <= 1.2 cores; 1280x800: >= 15 fps, p95 < 100 ms.
 """
@@ -23,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -56,11 +60,61 @@ def rss_fds(pid: int) -> tuple[int, int]:
     return own[0] + sum(c[0] for c in children), own[1] + sum(c[1] for c in children)
 
 
+class Sessions:
+    """The recording of a run: one session, or with ``session_seconds`` one after another
+    (what an operator records: short sessions), each read and deleted once stopped, so that
+    a long soak records without filling the disk. Per topic: messages and drops summed over
+    the sessions, the rate the slowest session had."""
+
+    def __init__(self, node, record: bool, session_seconds: float = 0.0) -> None:
+        self.node, self.session_seconds = node, session_seconds
+        self.streams: dict[str, dict] = {}
+        self.messages = self.count = 0
+        self.folder: Path | None = None
+        if record:
+            self.start()
+
+    def start(self) -> None:
+        from stereofas_ros.ros.client import trigger
+
+        ok, msg = trigger(self.node, '/camera/recorder/start', timeout=30.0)
+        assert ok, msg
+        self.folder, self.started = Path(msg.rsplit(' ', 1)[-1]), time.monotonic()
+
+    def rotate_when_due(self) -> None:
+        if (self.folder is not None and self.session_seconds
+                and time.monotonic() - self.started >= self.session_seconds):
+            self.stop(delete=True)
+            self.start()
+
+    def stop(self, delete: bool = False) -> None:
+        from stereofas_ros.ros.client import trigger
+
+        if self.folder is None:
+            return
+        ok, msg = trigger(self.node, '/camera/recorder/stop', timeout=60.0)
+        assert ok, msg
+        self.messages += read_bag_summary(self.folder / 'bag')['message_count']
+        _, extra = read_session_yaml(self.folder)
+        for topic, rec in extra['topics'].items():
+            n, first, last = rec['count'], rec.get('first_ns'), rec.get('last_ns')
+            rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first \
+                else 0.0
+            s = self.streams.setdefault(topic, {'count': 0, 'fps': rate, 'dropped': 0})
+            s['count'] += n
+            s['dropped'] += rec.get('dropped', 0)
+            s['fps'] = round(min(s['fps'], rate), 2)
+        self.count += 1
+        if delete:
+            shutil.rmtree(self.folder)
+        self.folder = None
+
+
 def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
     import rclpy
     from rclpy.node import Node
 
-    from stereofas_ros.ros.client import spin_for, trigger
+    from stereofas_ros.ros.client import spin_for
     from stereofas_ros.ros.probe import CpuMeter, LatencyProbe
 
     (iw, ih), (rw, rh) = args.ir, args.rgb
@@ -79,11 +133,7 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
         probe = LatencyProbe(node, PROBED)
         assert probe.wait_flowing(node, 300.0), f'no output from {graph} (logs in {logs})'
         spin_for(node, args.warm_up)
-        folder = None
-        if not args.no_record:
-            ok, msg = trigger(node, '/camera/recorder/start', timeout=30.0)
-            assert ok, msg
-            folder = Path(msg.rsplit(' ', 1)[-1])
+        sessions = Sessions(node, not args.no_record, args.session_seconds)
         cpu = CpuMeter({p.name: p.proc.pid for p in procs})
         cpu.start()
         probe.start()
@@ -95,36 +145,25 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
             samples.append({'t_s': round(time.monotonic() - t0, 1),
                             'page_cache_mb': page_cache_mb(),
                             **{p.name: rss_fds(p.proc.pid) for p in procs}})
+            sessions.rotate_when_due()
         latency = probe.stop()
         cores = cpu.stop()
-        if folder is not None:
-            ok, msg = trigger(node, '/camera/recorder/stop', timeout=60.0)
-            assert ok, msg
+        sessions.stop()
     finally:
         for p in reversed(procs):
             p.stop()
         node.destroy_node()
         rclpy.shutdown()
-    streams = {t: {'count': f.count, 'fps': round(f.rate_hz, 2), 'dropped': 0}
-               for t, f in latency.items()}  # without a recording: what the viewer got
-    messages = 0
-    if folder is not None:
-        messages = read_bag_summary(folder / 'bag')['message_count']
-        _, extra = read_session_yaml(folder)
-        streams = {}
-        for topic, rec in extra['topics'].items():
-            n, first, last = rec['count'], rec.get('first_ns'), rec.get('last_ns')
-            rate = (n - 1) / ((last - first) / 1e9) if n > 1 and first and last > first \
-                else 0.0
-            streams[topic] = {'count': n, 'fps': round(rate, 2),
-                              'dropped': rec.get('dropped', 0)}
+    streams = sessions.streams or {  # without a recording: what the viewer got
+        t: {'count': f.count, 'fps': round(f.rate_hz, 2), 'dropped': 0}
+        for t, f in latency.items()}
     result = {'graph': graph, 'seconds': seconds, 'streams': streams,
               'latency_ms': {t: {k: round(v, 1) for k, v in f.latency_ms.items()}
                              for t, f in latency.items()},
               'viewer_fps': {t: round(f.rate_hz, 2) for t, f in latency.items()},
               'cores': {n: round(c, 3) for n, c in cores.items()},
               'cores_total': round(sum(cores.values()), 3),
-              'bag_messages': messages}
+              'bag_messages': sessions.messages, 'sessions': sessions.count}
     if args.soak and len(samples) > 7:
         first = samples[6]  # after the first minute
         last = samples[-1]
@@ -157,8 +196,10 @@ def main() -> int:
     ap.add_argument('--fps', type=float, default=30.0)
     ap.add_argument('--loop-frames', type=int, default=60)
     ap.add_argument('--soak', type=float, default=0.0, help='seconds; RSS / fd sampling')
-    ap.add_argument('--no-record', action='store_true',
-                    help='no session (a soak: 10 min of this graph records ~70 GB)')
+    ap.add_argument('--no-record', action='store_true', help='no session')
+    ap.add_argument('--session-seconds', type=float, default=0.0,
+                    help='record sessions of this length one after another, each deleted'
+                    ' once read (a soak: 10 min of this graph in one session is ~80 GB)')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='another node parameter (YAML value), e.g. threads=2')
     ap.add_argument('--out', type=Path,
@@ -171,10 +212,12 @@ def main() -> int:
         for graph in args.graphs:
             r = run_graph(graph, args, env, Path(tmp) / graph)
             results.append(r)
-            worst = min(v['fps'] for t, v in r['streams'].items()
-                        if v['count'] > 1 and t != '/diagnostics')
+            worst = min(v['fps'] for t, v in r['streams'].items()  # not the latched ones
+                        if v['count'] > max(1, r['sessions']) and t != '/diagnostics')
             drops = sum(v['dropped'] for v in r['streams'].values())
             lat = r['latency_ms'].get('/camera/aligned/rgbi/image_raw', {})
+            if r['sessions'] > 1:
+                print(f'{graph}: {r["sessions"]} sessions of {args.session_seconds:g} s')
             print(f'{graph}: slowest stream {worst:.2f} fps, drops {drops}, aligned rgbi'
                   f' latency p50/p95/p99 {lat.get("p50", 0):.0f}/{lat.get("p95", 0):.0f}/'
                   f'{lat.get("p99", 0):.0f} ms, CPU {r["cores_total"]:.2f} cores '

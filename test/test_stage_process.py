@@ -105,6 +105,32 @@ def test_depth_and_align_in_a_child_equal_the_stages_here(frames):
             proc.close()
 
 
+
+def test_results_as_views_hold_until_the_next_call(frames):
+    """copy_results=False (the acquisition's align process): read-only views of the shared
+    buffer, equal to the stage's outputs here, which the next frame's results overwrite."""
+    rig, projector, reference, caps = frames
+    here = AlignStage()
+    depth_here = DepthStage(projector, reference, MatcherConfig())
+    depth = [depth_here.depth_mm(rig.ir, c.speckle) for c in caps[:2]]
+    proc = StageProcess('align', copy_results=False)
+    try:
+        align = RemoteAlignStage(proc, AlignParams(), 1)
+        args = (rig.ir, rig.rgb, rig.T_rgb_from_ir)
+        first = align.run(depth[0], caps[0].ir, caps[0].rgb, *args)
+        expected = here.run(depth[0], caps[0].ir, caps[0].rgb, *args)
+        for name in ('depth_mm', 'ir', 'rgbi'):
+            np.testing.assert_array_equal(getattr(first, name), getattr(expected, name))
+            assert not getattr(first, name).flags.writeable
+        kept = first.depth_mm.copy()
+        second = align.run(depth[1], caps[1].ir, caps[1].rgb, *args)
+        np.testing.assert_array_equal(
+            second.depth_mm, here.run(depth[1], caps[1].ir, caps[1].rgb, *args).depth_mm)
+        assert not np.array_equal(kept, second.depth_mm)  # another frame, another depth
+        np.testing.assert_array_equal(first.depth_mm, second.depth_mm)  # the buffer reused
+    finally:
+        proc.close()
+
 @pytest.fixture
 def remote_depth(frames):
     """A depth process, initialised with the paper rig's reference, and its stage."""

@@ -133,8 +133,10 @@ class Acquisition(CameraDriver):
                                  latched)
         self.projector: Projector | None = None
         self.reference: np.ndarray | None = None
-        self.processes = {n: StageProcess(n) for n in self.p['pipeline.processes'].split(',')
-                          if n != 'none'}
+        # the aligned images are published before the next frame is aligned: views of the
+        # shared buffer will do (the depth goes on to the align stage: copied)
+        self.processes = {n: StageProcess(n, copy_results=n != 'align')
+                          for n in self.p['pipeline.processes'].split(',') if n != 'none'}
         self.depth_stage: DepthStage | RemoteDepthStage | None = None
         self.align_stage = self._new_align_stage(stage_from_params(AlignParams, self.p))
         self.load_reference()

@@ -13,11 +13,12 @@ The function is made in the child by a *server factory*, named ``'module:functio
 called with the arrays and keyword arguments of :meth:`StageProcess.init` (e.g. the
 reference image and the matcher's configuration); each :meth:`StageProcess.call` then calls
 what it returned with the frame's arrays (read-only views of the shared buffer, valid during
-the call) and keyword arguments, and gets back a dict whose
-arrays come through shared memory (copied: they outlive the next call) and whose other values
-are pickled. An exception in the child is raised in the parent (its message kept); a child
-that died, or did not answer within ``ANSWER_TIMEOUT_S`` (killed), is started again, and
-initialised as before, at the next call.
+the call) and keyword arguments, and gets back a dict whose arrays come through shared memory
+and whose other values are pickled. The arrays are copies, so that they outlive the next call;
+with ``copy_results=False`` they are read-only views of the shared buffer, valid until the
+next call (for a caller done with them by then). An exception in the child is raised in the
+parent (its message kept); a child that died, or did not answer within ``ANSWER_TIMEOUT_S``
+(killed), is started again, and initialised as before, at the next call.
 """
 
 from __future__ import annotations
@@ -64,10 +65,12 @@ def _split(result: Mapping[str, Any]) -> tuple[dict[str, np.ndarray], dict[str, 
 
 class StageProcess:
     """One stage function in a child process; see the module docstring. Thread-safe (calls
-    are serialised); ``name`` names it in messages."""
+    are serialised); ``name`` names it in messages; ``copy_results``: see the module
+    docstring."""
 
-    def __init__(self, name: str) -> None:
+    def __init__(self, name: str, copy_results: bool = True) -> None:
         self.name = name
+        self.copy_results = copy_results
         self._lock = threading.Lock()
         self._init: tuple[str, dict[str, np.ndarray], dict[str, Any]] | None = None
         self._proc: subprocess.Popen[bytes] | None = None
@@ -131,8 +134,9 @@ class StageProcess:
         if status == 'error':
             raise payload
         out_layout, values = payload
-        out: dict[str, Any] = {k: v.copy() for k, v in
-                               self._from_child.unpack(out_layout).items()}
+        out: dict[str, Any] = self._from_child.unpack(out_layout)
+        if self.copy_results:
+            out = {k: v.copy() for k, v in out.items()}
         out.update(values)
         return out
 

@@ -4,6 +4,7 @@ after the other in the same run, each recording a session while an external raw 
 
     python bench/bench_live.py [--seconds 60] [--graphs one-process separate]
                                [--ir 640x400 --rgb 640x480] [--fps 30] [--loop-frames 60]
+                               [--params-file config/sensor_1280x800.yaml] [--param K=V]
                                [--soak 600 [--session-seconds 60]] [--no-record]
                                [--out bench/results/live.json]
 
@@ -110,14 +111,14 @@ class Sessions:
         self.folder = None
 
 
-def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
+def run_graph(graph: str, args, params: dict, env: dict[str, str], out: Path) -> dict:
+    """One graph with these source / node ``params``: its figures."""
     import rclpy
     from rclpy.node import Node
 
     from stereofas_ros.ros.client import spin_for
     from stereofas_ros.ros.probe import CpuMeter, LatencyProbe
 
-    (iw, ih), (rw, rh) = args.ir, args.rgb
     opts = SimpleNamespace(material='live', loop_frames=args.loop_frames, out=str(out),
                            subject=f'bench-{graph}', separate=graph == 'separate')
     logs = out / f'logs-{graph}'
@@ -126,10 +127,7 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
     node = Node('bench_live')
     procs = []
     try:
-        procs = start_graph(opts, env, logs, node, extra={
-            'fps': float(args.fps), 'ir.width': iw, 'ir.height': ih, 'rgb.width': rw,
-            'rgb.height': rh, **{k: yaml.safe_load(v) for k, v in
-                                 (p.split('=', 1) for p in args.param)}})
+        procs = start_graph(opts, env, logs, node, extra=params)
         probe = LatencyProbe(node, PROBED)
         assert probe.wait_flowing(node, 300.0), f'no output from {graph} (logs in {logs})'
         spin_for(node, args.warm_up)
@@ -180,6 +178,13 @@ def run_graph(graph: str, args, env: dict[str, str], out: Path) -> dict:
     return result
 
 
+def params_file_values(path: Path | None) -> dict:
+    """The parameters of a ROS params file (``/**: ros__parameters:``), {} for none."""
+    if path is None:
+        return {}
+    return dict(yaml.safe_load(path.read_text(encoding='utf-8'))['/**']['ros__parameters'])
+
+
 def size(text: str) -> tuple[int, int]:
     w, h = text.lower().split('x')
     return int(w), int(h)
@@ -200,17 +205,23 @@ def main() -> int:
     ap.add_argument('--session-seconds', type=float, default=0.0,
                     help='record sessions of this length one after another, each deleted'
                     ' once read (a soak: 10 min of this graph in one session is ~80 GB)')
+    ap.add_argument('--params-file', type=Path, help='node parameters of a ROS params file'
+                    ' (e.g. config/sensor_1280x800.yaml), over --ir/--rgb/--fps')
     ap.add_argument('--param', action='append', default=[], metavar='NAME=VALUE',
                     help='another node parameter (YAML value), e.g. threads=2')
     ap.add_argument('--out', type=Path,
                     default=Path(__file__).resolve().parent / 'results' / 'live.json')
     args = ap.parse_args()
+    (iw, ih), (rw, rh) = args.ir, args.rgb
+    params = {'fps': float(args.fps), 'ir.width': iw, 'ir.height': ih, 'rgb.width': rw,
+              'rgb.height': rh, **params_file_values(args.params_file),
+              **{k: yaml.safe_load(v) for k, v in (p.split('=', 1) for p in args.param)}}
     env = demo_environment()
     os.environ.update(env)
     results = []
     with tempfile.TemporaryDirectory(prefix='bench_live_') as tmp:
         for graph in args.graphs:
-            r = run_graph(graph, args, env, Path(tmp) / graph)
+            r = run_graph(graph, args, params, env, Path(tmp) / graph)
             results.append(r)
             worst = min(v['fps'] for t, v in r['streams'].items()  # not the latched ones
                         if v['count'] > max(1, r['sessions']) and t != '/diagnostics')
@@ -231,7 +242,7 @@ def main() -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps({
         'machine': platform.machine(), 'cpus': os.cpu_count(),
-        'ir': args.ir, 'rgb': args.rgb, 'fps': args.fps, 'results': results}, indent=1) + '\n')
+        'parameters': params, 'results': results}, indent=1) + '\n')
     return 0
 
 

@@ -357,12 +357,12 @@ def test_the_acquisition_yamls_agree_on_shared_names():
             seen[key] = (name, value)
 
 
-
 def test_the_sensor_mode_yaml_sets_parameters_of_the_acquisition_graph():
     """config/sensor_1280x800.yaml: every name a parameter of the acquisition node (and so
     of one of the separate nodes), of its type and valid, at the sensor's resolution."""
+    driver = _specs('camera_driver')
     own = importlib.import_module('stereofas_ros.nodes.acquisition').OWN_BY_NAME
-    values, specs = _yaml('sensor_1280x800'), {**_specs('camera_driver'), **own}
+    values, specs = _yaml('sensor_1280x800'), {**driver, **own}
     assert set(values) <= set(specs), f'not acquisition parameters: {set(values) - set(specs)}'
     for key, value in values.items():
         assert type(value) is type(specs[key].default), f'{key}: {value!r}'
@@ -370,6 +370,7 @@ def test_the_sensor_mode_yaml_sets_parameters_of_the_acquisition_graph():
     assert (values['ir.width'], values['ir.height']) == (1280, 800)
     separate = set().union(*(_specs(n) for n in ACQUISITION_NODES))
     assert set(values) <= separate
+
 
 @pytest.mark.parametrize('name, given', [
     ('acquisition.launch.py', {'composed': 'false', 'record': 'true', 'subject_id': 'a',

@@ -105,7 +105,6 @@ def test_depth_and_align_in_a_child_equal_the_stages_here(frames):
             proc.close()
 
 
-
 def test_results_as_views_hold_until_the_next_call(frames):
     """copy_results=False (the acquisition's align process): read-only views of the shared
     buffer, equal to the stage's outputs here, which the next frame's results overwrite."""
@@ -130,6 +129,7 @@ def test_results_as_views_hold_until_the_next_call(frames):
         np.testing.assert_array_equal(first.depth_mm, second.depth_mm)  # the buffer reused
     finally:
         proc.close()
+
 
 @pytest.fixture
 def remote_depth(frames):

@@ -139,7 +139,7 @@ def test_driver_that_refuses_rgb_keeps_the_previous_ir(ros_context, spinner, mt_
     before = {s: driver.models[s] for s in ('ir', 'rgb')}
     assert before['ir'].intrinsics == load_camera_model(ir_file).intrinsics
     give_views(calib)
-    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    assert wait_until(lambda: set(calib.driver.in_force) == {'ir', 'rgb'}, timeout=10.0)
     resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
     assert not resp.success
     assert 'driver refused the rgb calibration' in resp.message, resp.message
@@ -173,7 +173,7 @@ def test_unwritable_output_dir_restores_both(ros_context, spinner, mt_spinner, t
     client = spinner.add(Node('client', context=ros_context))
     before = {s: driver.models[s] for s in ('ir', 'rgb')}
     give_views(calib)
-    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    assert wait_until(lambda: set(calib.driver.in_force) == {'ir', 'rgb'}, timeout=10.0)
     resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
     assert not resp.success and 'calibration not written' in resp.message, resp.message
     for s in ('ir', 'rgb'):
@@ -215,7 +215,7 @@ def test_calibrate_without_views_and_with_a_wrong_size(ros_context, spinner, mt_
     assert resp.message == ('calibration failed: ir: expected at least 4 views (min_views; 3 to'
                             ' calibrate at all), got 0 views')
     give_views(calib)  # 640x400 IR views
-    assert wait_until(lambda: set(calib.driver_infos) == {'ir', 'rgb'}, timeout=10.0)
+    assert wait_until(lambda: set(calib.driver.in_force) == {'ir', 'rgb'}, timeout=10.0)
     resp = call(client, '/camera/calibration/calibrate', timeout=60.0)
     assert not resp.success
     assert resp.message.startswith('the driver would refuse the ir calibration: expected an IR'

@@ -16,11 +16,10 @@ distance: it labels the reference, and a ``reference.z0_m`` that disagrees with 
 synthetic scene that is no wall) is refused. Otherwise the label is ``reference.z0_m`` or the
 projector YAML's z0, and the reply says the wall must stand there.
 
-The push is all or nothing: both calibrations are first checked as the driver checks them
-(the CameraInfo parsed and validated: K, D, size against the stream's), and the driver's
-calibrations in force are remembered from ``ir/camera_info`` and ``rgb/camera_info``. If the
-driver refuses the second (or the files cannot be written), the first is pushed back to the
-previous calibration (the driver keeps the file it replaces as ``.bak``), nothing is written
+The push is all or nothing (``ros.driver_calibration``): both calibrations are first checked
+as the driver checks them, and the driver's calibrations in force are remembered from
+``ir/camera_info`` and ``rgb/camera_info``. If the driver refuses the second (or the files
+cannot be written), the first is pushed back to the previous calibration, nothing is written
 to ``output_dir``, and the reply says what was applied, refused and restored.
 """
 
@@ -39,7 +38,6 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
-from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import Trigger
 
 from stereofas_ros.calibration import (
@@ -56,13 +54,8 @@ from stereofas_ros.camera import default_rig_dir, load_projector
 from stereofas_ros.depth import build_reference, save_projector_calibration
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline import ExactSynchronizer
-from stereofas_ros.ros.conversions import (
-    camera_info_from_model,
-    image_to_numpy,
-    model_from_camera_info,
-    stamp_to_ns,
-    transform_from_extrinsics,
-)
+from stereofas_ros.ros.conversions import image_to_numpy, stamp_to_ns, transform_from_extrinsics
+from stereofas_ros.ros.driver_calibration import DriverCalibration, Waiter
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
 
@@ -122,22 +115,6 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
-class _Waiter:
-    """A result that another callback (thread) delivers; ``wait`` gives it or None."""
-
-    def __init__(self) -> None:
-        self._event = threading.Event()
-        self.value = None
-
-    def set(self, value) -> None:
-        if not self._event.is_set():
-            self.value = value
-            self._event.set()
-
-    def wait(self, timeout: float):
-        return self.value if self._event.wait(timeout) else None
-
-
 class CalibrationService(Node):
     """The calibration node; see the module docstring.
 
@@ -156,11 +133,10 @@ class CalibrationService(Node):
         self.views: list[tuple] = []  # (ir Detection, rgb Detection)
         self.sizes: dict[str, tuple[int, int]] = {}
         self._lock = threading.Lock()
-        self._pair_waiters: list[_Waiter] = []
+        self._pair_waiters: list[Waiter] = []
         self._speckle: list = []
         self._speckle_want = 0
-        self._speckle_done: _Waiter | None = None
-        self.driver_infos: dict[str, CameraInfo] = {}  # the driver's calibration in force
+        self._speckle_done: Waiter | None = None
         self.sync = ExactSynchronizer(('ir', 'rgb'), queue_size=4)
         data = ReentrantCallbackGroup()
         services = MutuallyExclusiveCallbackGroup()
@@ -175,9 +151,7 @@ class CalibrationService(Node):
                                      lambda m, s=s: self._on_camera_info(s, m), qos,
                                      callback_group=data)
         self.pub_ext = self.create_publisher(TransformStamped, 'extrinsics/ir_to_rgb', LATCHED)
-        self.clients_: dict[str, Any] = {
-            s: self.create_client(SetCameraInfo, f'{s}/set_camera_info', callback_group=data)
-            for s in ('ir', 'rgb')}
+        self.driver = DriverCalibration(self, STREAMS, data, lambda: self.p['timeout_s'])
         self.driver_params: Any = self.create_client(
             GetParameters, f'{self.p["driver_node"]}/get_parameters', callback_group=data)
         for name, cb in (('capture', self._on_capture), ('calibrate', self._on_calibrate),
@@ -213,8 +187,7 @@ class CalibrationService(Node):
             w.set((synced[-1].items['ir'], synced[-1].items['rgb']))
 
     def _on_camera_info(self, stream: str, msg: CameraInfo) -> None:
-        with self._lock:
-            self.driver_infos[stream] = msg
+        self.driver.note(stream, msg)
 
     def _on_speckle(self, msg: Image) -> None:
         with self._lock:
@@ -233,7 +206,7 @@ class CalibrationService(Node):
     # -- services -------------------------------------------------------------------------
 
     def _on_capture(self, _req, resp):
-        waiter = _Waiter()
+        waiter = Waiter()
         with self._lock:
             self._pair_waiters.append(waiter)
         got = waiter.wait(float(self.p['timeout_s']))
@@ -297,7 +270,7 @@ class CalibrationService(Node):
         cams = results.cameras
         previous: dict[str, CameraInfo] = {}
         if self.p['push_to_driver']:
-            failure, previous = self._push_to_driver(cams)
+            failure, previous = self.driver.push(cams, str(self.output_dir))
             if failure:
                 resp.success, resp.message = False, failure
                 return resp
@@ -305,8 +278,8 @@ class CalibrationService(Node):
             paths = write_calibration(self.output_dir, results, force=bool(self.p['force']))
         except (StereofasError, OSError) as exc:
             resp.success = False
-            resp.message = f'calibration not written: {exc}' + self._restore(list(previous),
-                                                                              previous)
+            resp.message = (f'calibration not written: {exc}'
+                            + self.driver.restore(list(previous), previous))
             return resp
         stereo = results.stereo
         if stereo is None:  # calibrate_views always pairs the two cameras here
@@ -325,87 +298,6 @@ class CalibrationService(Node):
             self.get_logger().warning(f'calibration: {w}')
         return resp
 
-    def _driver_would_refuse(self, stream: str, info: CameraInfo, current: CameraInfo) -> str:
-        """Why the driver would refuse ``info`` for ``stream`` ('' if it would take it): its
-        own checks (camera_driver's set_camera_info: the CameraInfo parsed and validated by
-        ``model_from_camera_info``, K, D and size; the size must be the stream's, that of
-        the ``current`` camera_info it publishes)."""
-        try:
-            model = model_from_camera_info(info, name=stream)
-        except StereofasError as exc:
-            return str(exc)
-        w, h = int(current.width), int(current.height)
-        if (model.width, model.height) != (w, h):
-            return (f'expected an {stream.upper()} calibration for {w}x{h}, got'
-                    f' {model.width}x{model.height}')
-        return ''
-
-    def _push_to_driver(self, cams) -> tuple[str, dict[str, CameraInfo]]:
-        """Push the IR, then the RGB calibration, all or nothing.
-
-        Returns ('', the driver's previous camera_info per stream) when both were applied;
-        otherwise the reply's message (what was applied, refused and restored) and {}.
-        """
-        nothing = f'nothing was pushed to the driver or written to {self.output_dir}'
-        for s in STREAMS:
-            if not self.clients_[s].service_is_ready():
-                return f'{self.clients_[s].srv_name} is not available; {nothing}', {}
-        with self._lock:
-            previous = {s: self.driver_infos[s] for s in STREAMS if s in self.driver_infos}
-        missing = [f'{s}/camera_info' for s in STREAMS if s not in previous]
-        if missing:
-            return (f'no {" or ".join(missing)} from the driver yet (needed to restore its'
-                    f' calibration if it refuses the other one); {nothing}'), {}
-        infos = {s: camera_info_from_model(cams[s]) for s in STREAMS}
-        for s in STREAMS:
-            why = self._driver_would_refuse(s, infos[s], previous[s])
-            if why:
-                return f'the driver would refuse the {s} calibration: {why}; {nothing}', {}
-        applied: list[str] = []
-        for s in STREAMS:
-            ok, why, answered = self._push(s, infos[s])
-            if not ok:
-                # unanswered: it may have been applied all the same
-                undo = applied + ([] if answered else [s])
-                return (f'driver refused the {s} calibration: {why}'
-                        + self._restore(undo, previous, unsure=() if answered else (s,))
-                        + f'; nothing was written to {self.output_dir}'), {}
-            applied.append(s)
-        return '', previous
-
-    def _restore(self, streams: list[str], previous: dict[str, CameraInfo],
-                 unsure: tuple[str, ...] = ()) -> str:
-        """Push the ``previous`` calibrations of ``streams`` back (last applied first; those
-        in ``unsure`` may not have been applied); what happened, for the reply ('' for no
-        streams)."""
-        out = []
-        for s in reversed(streams):
-            ok, why, _ = self._push(s, previous[s])
-            if ok:
-                how = 'may have been' if s in unsure else 'had been'
-                out.append(f'the new {s} calibration {how} applied and was restored to the'
-                           ' previous one (the driver keeps the replaced file as .bak)')
-            else:
-                out.append(f'the new {s} calibration may be in force: restoring the previous'
-                           f' one failed: {why}')
-                self.get_logger().error(f'{s} calibration not restored: {why}')
-        return ''.join(f'; {o}' for o in out)
-
-    def _push(self, stream: str, info: CameraInfo) -> tuple[bool, str, bool]:
-        """Send ``info`` to the driver's ``<stream>/set_camera_info``: (success, the driver's
-        message or why not, whether the driver answered)."""
-        client = self.clients_[stream]
-        if not client.service_is_ready():
-            return False, f'{client.srv_name} is not available', True
-        req = SetCameraInfo.Request(camera_info=info)
-        waiter = _Waiter()
-        client.call_async(req).add_done_callback(lambda f: waiter.set(f.result()))
-        answer = waiter.wait(float(self.p['timeout_s']))
-        if answer is None:
-            return (False, f'no answer from {client.srv_name} within {self.p["timeout_s"]:g} s',
-                    False)
-        return bool(answer.success), str(answer.status_message), True
-
     def _on_reset(self, _req, resp):
         n = len(self.views)
         self.views.clear()
@@ -419,7 +311,7 @@ class CalibrationService(Node):
         client, timeout = self.driver_params, float(self.p['timeout_s'])
         if not client.wait_for_service(timeout_sec=min(2.0, timeout)):
             return None
-        waiter = _Waiter()
+        waiter = Waiter()
         client.call_async(GetParameters.Request(names=list(WALL_PARAMS))).add_done_callback(
             lambda f: waiter.set(f.result()))
         answer = waiter.wait(timeout)
@@ -451,7 +343,7 @@ class CalibrationService(Node):
         want = int(self.p['reference.frames'])
         with self._lock:
             self._speckle, self._speckle_want = [], want
-            self._speckle_done = done = _Waiter()
+            self._speckle_done = done = Waiter()
         frames = done.wait(float(self.p['timeout_s']) + want / 5.0)
         with self._lock:
             self._speckle_done = None

@@ -55,9 +55,10 @@ from stereofas_ros.depth import build_reference, save_projector_calibration
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.pipeline import ExactSynchronizer
 from stereofas_ros.ros.conversions import image_to_numpy, stamp_to_ns, transform_from_extrinsics
-from stereofas_ros.ros.driver_calibration import DriverCalibration, Waiter
+from stereofas_ros.ros.driver_calibration import DriverCalibration
 from stereofas_ros.ros.params import Param, check_update, declare, make_qos, qos_params
 from stereofas_ros.ros.runner import run_node
+from stereofas_ros.ros.waiter import Waiter
 
 SPECS = [
     Param('board', 'circles', "board type (circles: the paper's ring board)",

@@ -22,22 +22,7 @@ from sensor_msgs.srv import SetCameraInfo
 from stereofas_ros.camera import CameraModel
 from stereofas_ros.errors import StereofasError
 from stereofas_ros.ros.conversions import camera_info_from_model, model_from_camera_info
-
-
-class Waiter:
-    """A result that another callback (thread) delivers; ``wait`` gives it or None."""
-
-    def __init__(self) -> None:
-        self._event = threading.Event()
-        self.value: Any = None
-
-    def set(self, value: Any) -> None:
-        if not self._event.is_set():
-            self.value = value
-            self._event.set()
-
-    def wait(self, timeout: float) -> Any:
-        return self.value if self._event.wait(timeout) else None
+from stereofas_ros.ros.waiter import Waiter
 
 
 def driver_would_refuse(stream: str, info: CameraInfo, current: CameraInfo) -> str:

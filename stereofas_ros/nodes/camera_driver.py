@@ -12,12 +12,9 @@ one without P stores [K | 0]; an R that is not a rotation is refused.
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from functools import partial
-from pathlib import Path
 
-import numpy as np
 from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -26,19 +23,17 @@ from sensor_msgs.srv import SetCameraInfo
 from std_srvs.srv import SetBool
 
 from stereofas_ros.camera import (
-    IDENTITY9,
     CameraModel,
     default_rig_dir,
-    load_camera_model,
     load_rig,
     save_camera_model,
 )
 from stereofas_ros.contract import DEPTH_ENCODING
-from stereofas_ros.errors import CalibrationError, ConfigError, DeviceError, StereofasError
+from stereofas_ros.errors import ConfigError, DeviceError, StereofasError
 from stereofas_ros.pipeline import ir_pixels
+from stereofas_ros.ros.camera_info_files import accepted_model, info_path, starting_model
 from stereofas_ros.ros.conversions import (
     camera_info_from_model,
-    model_from_camera_info,
     numpy_to_image,
     transform_from_extrinsics,
 )
@@ -123,16 +118,6 @@ LIVE_SYNTHETIC = ('synthetic.material', 'synthetic.scene', 'synthetic.distance_m
                   'synthetic.motion')
 
 
-def _url_to_path(url: str) -> Path:
-    return Path(url[len('file://'):] if url.startswith('file://') else url).expanduser()
-
-
-def default_info_path(camera_name: str, stream: str) -> Path:
-    """camera_info_manager's default location: $ROS_HOME/camera_info/<name>.yaml."""
-    ros_home = Path(os.environ.get('ROS_HOME', Path.home() / '.ros'))
-    return ros_home / 'camera_info' / f'{camera_name}_{stream}.yaml'
-
-
 class CameraDriver(Node):
     """The driver node; see the module docstring."""
 
@@ -159,12 +144,11 @@ class CameraDriver(Node):
         rig = load_rig(rig_dir).at_resolution(self._sizes['ir'], self._sizes['rgb'])
         if self.p['source'] == 'orbbec':
             rig = self._open_device(rig)
-        self._info_paths = {s: (_url_to_path(self.p[f'{s}.camera_info_url'])
-                                if self.p[f'{s}.camera_info_url']
-                                else default_info_path(self.p['camera_name'], s))
+        self._info_paths = {s: info_path(self.p[f'{s}.camera_info_url'], self.p['camera_name'], s)
                             for s in STREAMS}
         self.models: dict[str, CameraModel] = {
-            'rgb': self._initial_model('rgb', rig.rgb), 'ir': self._initial_model('ir', rig.ir)}
+            s: starting_model(self._info_paths[s], getattr(rig, s), s, self._sizes[s],
+                              self.get_logger()) for s in STREAMS}
         # The synthetic camera renders with the rig it was built with (the "physical" module);
         # calibrations pushed later change what is published, as with a real sensor.
         self.rig = replace(rig, rgb=self.models['rgb'], ir=self.models['ir'])
@@ -212,22 +196,6 @@ class CameraDriver(Node):
             f' {self._info_paths["ir"]}')
 
     # -- set-up ---------------------------------------------------------------------------
-
-    def _initial_model(self, stream: str, rig_model: CameraModel) -> CameraModel:
-        path = self._info_paths[stream]
-        model = rig_model
-        if path.is_file():
-            try:
-                model = load_camera_model(path)
-            except CalibrationError as exc:
-                self.get_logger().error(f'{exc}; using the rig calibration instead')
-        size = self._sizes[stream]
-        if (model.width, model.height) != size:
-            self.get_logger().warning(
-                f'{stream} calibration is for {model.width}x{model.height}, the stream is'
-                f' {size[0]}x{size[1]}: scaling it')
-            model = model.scaled(*size)
-        return model
 
     def _synthetic_config(self) -> SyntheticConfig:
         return SyntheticConfig(
@@ -338,13 +306,8 @@ class CameraDriver(Node):
 
     def _on_set_camera_info(self, stream: str, req, resp):
         try:
-            model = _with_rotation(model_from_camera_info(
-                req.camera_info, name=f'{self.p["camera_name"]}_{stream}'))
-            w, h = self._sizes[stream]
-            if (model.width, model.height) != (w, h):
-                raise CalibrationError(
-                    f'expected a {stream} calibration for {w}x{h}, got'
-                    f' {model.width}x{model.height}')
+            model = accepted_model(req.camera_info, f'{self.p["camera_name"]}_{stream}',
+                                   stream, self._sizes[stream])
             path = save_camera_model(self._info_paths[stream], model)
         except (StereofasError, OSError) as exc:
             resp.success = False
@@ -421,21 +384,6 @@ class CameraDriver(Node):
             self.source = None
         if self._factory_files is not None:
             self._factory_files.cleanup()
-
-
-ROTATION_TOL = 1e-3  # R R^T = I and det R = 1 to this (a calibration's printed precision)
-
-
-def _with_rotation(model: CameraModel) -> CameraModel:
-    """An all-zero R (not given) as the identity; any other R must be a rotation."""
-    R = model.R
-    if not np.any(R):
-        return replace(model, rectification=IDENTITY9)
-    if (np.abs(R @ R.T - np.eye(3)).max() > ROTATION_TOL
-            or abs(np.linalg.det(R) - 1.0) > ROTATION_TOL):
-        raise CalibrationError(f'expected R (rectification) to be a rotation or all zeros,'
-                               f' got {[round(float(v), 6) for v in R.ravel()]}')
-    return model
 
 
 def main(args: list[str] | None = None) -> int:
